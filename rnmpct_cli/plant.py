@@ -1,0 +1,286 @@
+"""The plant of a spec as CasADi functions: ``x+ = f(x, u, w)``, ``y = h(x, u)``.
+
+A continuous-time spec ``dx/dt = f_c(x, u, w)`` is discretised over ``Ts`` with
+``substeps`` steps of classic RK4 (or explicit Euler), ``u`` and ``w`` held over the
+sample (DESIGN.md, "The plant"). The same discrete map is the prediction model
+(``w = 0``) and the true plant in simulation. The steady-state maps ``g_x, g_u``
+(paper eq. (4), Assumption 3) come from the spec's closed form or from a damped,
+vectorised Newton method on ``x_s = f(x_s, u_s, 0)``, ``y_s = h(x_s, u_s)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .expr import parse_expression
+from .spec import PlantSpec
+
+
+@dataclass(frozen=True, eq=False)
+class Plant:
+    """CasADi functions of one plant.
+
+    Attributes
+    ----------
+    f : casadi.Function
+        ``(x (n,), u (m,), w (r,)) -> x+ (n,)``, the discrete map.
+    h : casadi.Function
+        ``(x, u) -> y (p,)``.
+    jac : casadi.Function
+        ``(x, u, w) -> (f_x (n,n), f_u (n,m), f_w (n,r))``.
+    closed_form : casadi.Function or None
+        ``y_s -> (x_s, u_s)`` from the spec, when it gives one.
+    """
+
+    spec: PlantSpec
+    x: ca.SX
+    u: ca.SX
+    w: ca.SX
+    f_expr: ca.SX
+    h_expr: ca.SX
+    f: ca.Function
+    h: ca.Function
+    jac: ca.Function
+    closed_form: ca.Function | None
+
+    @property
+    def n(self) -> int:
+        return self.spec.n
+
+    @property
+    def m(self) -> int:
+        return self.spec.m
+
+    @property
+    def r(self) -> int:
+        return self.spec.r
+
+    @property
+    def p(self) -> int:
+        return self.spec.p
+
+    def step(self, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """One step of the discrete map for one point: returns ``x+`` of shape (n,)."""
+        return np.asarray(self.f(x, u, w), dtype=float).reshape(-1)
+
+    def step_many(self, x: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """The discrete map at N points: ``x`` (N,n), ``u`` (N,m), ``w`` (N,r) -> (N,n)."""
+        N = x.shape[0]
+        out = self.f.map(N)(x.T, u.T, w.T)
+        return np.asarray(out, dtype=float).T
+
+    def output_many(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """``h`` at N points: (N,n), (N,m) -> (N,p)."""
+        out = self.h.map(x.shape[0])(x.T, u.T)
+        return np.asarray(out, dtype=float).T.reshape(x.shape[0], self.p)
+
+    def linearise(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nominal linearisations ``A = f_x``, ``B = f_u`` at N points (w = 0).
+
+        Returns ``A`` (N, n, n) and ``B`` (N, n, m).
+        """
+        N = x.shape[0]
+        fx, fu, _ = self.jac.map(N)(x.T, u.T, np.zeros((self.r, N)))
+        A = np.asarray(fx, dtype=float).reshape(self.n, N, self.n).transpose(1, 0, 2)
+        B = np.asarray(fu, dtype=float).reshape(self.n, N, self.m).transpose(1, 0, 2)
+        return A, B
+
+
+def _symbols(spec: PlantSpec) -> tuple[ca.SX, ca.SX, ca.SX, dict[str, object]]:
+    x = ca.SX.sym("x", spec.n)
+    u = ca.SX.sym("u", spec.m)
+    w = ca.SX.sym("w", spec.r)
+    symbols: dict[str, object] = {}
+    for i, v in enumerate(spec.states):
+        symbols[v.name] = x[i]
+    for i, v in enumerate(spec.inputs):
+        symbols[v.name] = u[i]
+    for i, v in enumerate(spec.perturbations):
+        symbols[v.name] = w[i]
+    symbols.update(spec.parameters)
+    for name, text in spec.definitions:
+        symbols[name] = parse_expression(text, symbols)
+    return x, u, w, symbols
+
+
+def discretise(
+    rhs: ca.Function, x: ca.SX, u: ca.SX, w: ca.SX, Ts: float, substeps: int, integrator: str
+) -> ca.SX:
+    """``substeps`` steps of RK4 (or Euler) of ``dx/dt = rhs(x, u, w)`` over ``Ts``."""
+    h = Ts / substeps
+    xk = x
+    for _ in range(substeps):
+        if integrator == "euler":
+            xk = xk + h * rhs(xk, u, w)
+        else:
+            k1 = rhs(xk, u, w)
+            k2 = rhs(xk + h / 2 * k1, u, w)
+            k3 = rhs(xk + h / 2 * k2, u, w)
+            k4 = rhs(xk + h * k3, u, w)
+            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return xk
+
+
+def build_plant(spec: PlantSpec) -> Plant:
+    """Build the CasADi functions of ``spec`` (no numerical work)."""
+    x, u, w, symbols = _symbols(spec)
+    body = ca.vertcat(*[parse_expression(e, symbols) for e in spec.dynamics.rhs])
+    if spec.dynamics.kind == "continuous":
+        rhs = ca.Function("f_c", [x, u, w], [body])
+        d = spec.dynamics
+        f_expr = discretise(rhs, x, u, w, d.Ts, d.substeps, d.integrator)
+    else:
+        f_expr = body
+    h_expr = ca.vertcat(*[parse_expression(e, symbols) for e in spec.output_exprs])
+    f = ca.Function("f", [x, u, w], [f_expr], ["x", "u", "w"], ["x_next"])
+    h = ca.Function("h", [x, u], [h_expr], ["x", "u"], ["y"])
+    jac = ca.Function(
+        "jac_f",
+        [x, u, w],
+        [ca.jacobian(f_expr, x), ca.jacobian(f_expr, u), ca.jacobian(f_expr, w)],
+        ["x", "u", "w"],
+        ["f_x", "f_u", "f_w"],
+    )
+    closed = None
+    ss = spec.steady_state
+    if ss is not None and ss.x is not None and ss.u is not None:
+        y = ca.SX.sym("y", spec.p)
+        ysyms: dict[str, object] = {v.name: y[i] for i, v in enumerate(spec.outputs)}
+        ysyms.update(spec.parameters)
+        for name, text in ss.definitions:
+            ysyms[name] = parse_expression(text, ysyms)
+        xs = ca.vertcat(*[parse_expression(e, ysyms) for e in ss.x])
+        us = ca.vertcat(*[parse_expression(e, ysyms) for e in ss.u])
+        closed = ca.Function("g", [y], [xs, us], ["y_s"], ["x_s", "u_s"])
+    return Plant(spec, x, u, w, f_expr, h_expr, f, h, jac, closed)
+
+
+@dataclass(frozen=True, eq=False)
+class SteadyStates:
+    """Equilibria for N steady outputs: ``x`` (N,n), ``u`` (N,m), ``residual`` (N,) the
+    max-norm of ``(f(x,u,0) - x, h(x,u) - y)``, ``ok`` (N,) bool, ``method`` str."""
+
+    x: np.ndarray
+    u: np.ndarray
+    residual: np.ndarray
+    ok: np.ndarray
+    method: str
+
+
+def steady_state_residual(
+    plant: Plant, ys: np.ndarray, xs: np.ndarray, us: np.ndarray
+) -> np.ndarray:
+    """``max |(f(x_s, u_s, 0) - x_s, h(x_s, u_s) - y_s)|`` per point, shape (N,)."""
+    N = ys.shape[0]
+    xn = plant.step_many(xs, us, np.zeros((N, plant.r)))
+    yn = plant.output_many(xs, us)
+    res = np.concatenate([np.abs(xn - xs), np.abs(yn - ys)], axis=1)
+    return np.where(np.isfinite(res).all(axis=1), res.max(axis=1), np.inf)
+
+
+def steady_state(plant: Plant, ys: np.ndarray, *, tol: float = 1e-10) -> SteadyStates:
+    """``x_s = g_x(y_s)``, ``u_s = g_u(y_s)`` for ``ys`` of shape (N, p).
+
+    Uses the spec's closed form when present (and checks its residual), otherwise a
+    damped Newton method on ``(f(x,u,0) - x, h(x,u) - y) = 0`` with continuation from
+    already solved neighbours. ``ok`` is False where no equilibrium with residual below
+    ``max(tol, 1e-8)`` (relative to the box size) was found.
+    """
+    ys = np.atleast_2d(np.asarray(ys, dtype=float))
+    N = ys.shape[0]
+    scale = max(1.0, float(np.abs(plant.spec.x_max).max()))
+    if plant.closed_form is not None:
+        xs, us = plant.closed_form.map(N)(ys.T)
+        xs = np.asarray(xs, dtype=float).T.reshape(N, plant.n)
+        us = np.asarray(us, dtype=float).T.reshape(N, plant.m)
+        res = steady_state_residual(plant, ys, xs, us)
+        return SteadyStates(xs, us, res, res <= 1e-8 * scale, "closed form")
+    return _newton_steady_state(plant, ys, tol=tol * scale)
+
+
+def _newton_function(plant: Plant) -> ca.Function:
+    z = ca.vertcat(plant.x, plant.u)
+    y = ca.SX.sym("y", plant.p)
+    fz = ca.Function("f0", [plant.x, plant.u, plant.w], [plant.f_expr])
+    F = ca.vertcat(fz(plant.x, plant.u, ca.DM.zeros(plant.r)) - plant.x, plant.h_expr - y)
+    return ca.Function("ss_newton", [z, y], [F, ca.jacobian(F, z)])
+
+
+def _newton_steady_state(plant: Plant, ys: np.ndarray, *, tol: float) -> SteadyStates:
+    spec = plant.spec
+    n, m, N = plant.n, plant.m, ys.shape[0]
+    ss = spec.steady_state
+    gx = (
+        ss.guess_x if ss is not None and ss.guess_x is not None else 0.5 * (spec.x_min + spec.x_max)
+    )
+    gu = (
+        ss.guess_u if ss is not None and ss.guess_u is not None else 0.5 * (spec.u_min + spec.u_max)
+    )
+    fun = _newton_function(plant)
+    Z = np.tile(np.concatenate([gx, gu]), (N, 1))
+    solved = np.zeros(N, dtype=bool)
+    Zs = np.zeros_like(Z)
+    for _attempt in range(6):
+        todo = np.flatnonzero(~solved)
+        if todo.size == 0:
+            break
+        if solved.any():  # continuation: start from the nearest solved neighbour
+            done = np.flatnonzero(solved)
+            d = ((ys[todo, None, :] - ys[None, done, :]) ** 2).sum(axis=2)
+            Z[todo] = Zs[done[d.argmin(axis=1)]]
+        z_new, ok = _damped_newton(fun, Z[todo], ys[todo], n + m, tol)
+        Zs[todo[ok]] = z_new[ok]
+        if not ok.any() and solved.any():
+            break
+        solved[todo[ok]] = True
+    xs, us = Zs[:, :n], Zs[:, n:]
+    res = steady_state_residual(plant, ys, xs, us)
+    ok = solved & (res <= max(tol, 1e-9))
+    return SteadyStates(xs, us, res, ok, "newton")
+
+
+def _damped_newton(
+    fun: ca.Function, Z: np.ndarray, Y: np.ndarray, nz: int, tol: float, iters: int = 60
+) -> tuple[np.ndarray, np.ndarray]:
+    """Vectorised Newton with backtracking on the max-norm residual; rows whose residual
+    or Jacobian is not finite (e.g. sqrt of a negative level) are frozen and fail."""
+    M = Z.shape[0]
+    mapped = fun.map(M)
+
+    def residual(Zt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        F = np.asarray(mapped(Zt.T, Y.T)[0]).T
+        good = np.isfinite(F).all(axis=1)
+        return F, np.where(good, np.abs(np.where(good[:, None], F, 0.0)).max(axis=1), np.inf)
+
+    Z = Z.copy()
+    alive = np.ones(M, dtype=bool)
+    for _ in range(iters):
+        F, J = mapped(Z.T, Y.T)
+        F = np.asarray(F).T
+        J = np.asarray(J).reshape(nz, M, nz).transpose(1, 0, 2)
+        finite = np.isfinite(F).all(axis=1) & np.isfinite(J).all(axis=(1, 2))
+        alive &= finite
+        norm = np.where(alive, np.abs(np.where(alive[:, None], F, 0.0)).max(axis=1), np.inf)
+        active = alive & (norm >= tol)
+        if not active.any():
+            break
+        dz = np.zeros_like(Z)
+        idx = np.flatnonzero(active)
+        try:
+            dz[idx] = np.linalg.solve(J[idx], -F[idx][:, :, None])[:, :, 0]
+        except np.linalg.LinAlgError:  # a singular row: least squares one by one
+            for i in idx:
+                dz[i] = np.linalg.lstsq(J[i], -F[i], rcond=None)[0]
+        step = np.where(active, 1.0, 0.0)
+        for _ls in range(20):  # backtracking line search
+            _, nt = residual(Z + step[:, None] * dz)
+            worse = active & (nt > (1 - 1e-4 * step) * norm)
+            if not worse.any():
+                break
+            step = np.where(worse, step / 2, step)
+        Z = Z + step[:, None] * dz
+    _, norm = residual(Z)
+    return Z, alive & (norm < tol)
