@@ -70,7 +70,8 @@ steady_state:
     qb: qb_s
 
 design:
-  lipschitz: {method: sampled, grid: 4, random: 1000000, seed: 0, margin: 0.01, local_starts: 3}
+  # certified: branch and bound on interval enclosures (upper bounds); margin = its rtol
+  lipschitz: {method: certified, grid: 4, random: 1000000, seed: 0, margin: 0.01, local_starts: 3}
   terminal: {zeta: [0.8, 0.85, 0.9, 0.75], lmi_grid: 9, check_grid: 31, lmi_slack: 0.1}
   setpoints:
     region: {min: [0.25, 0.25], max: [1.30, 1.30]}

@@ -99,6 +99,9 @@ def save_design(path: str | Path, design: Design, command: str = "") -> str:
                 _write_tubes(h.create_group("tubes"), design.tubes)
             if design.setpoints is not None:
                 _write_setpoints(h.create_group("setpoints"), design.setpoints)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -201,7 +201,7 @@ def _subsample(idx: np.ndarray, k: int, seed: int = 0) -> np.ndarray:
 
 def step_setpoints(design: Design, plant: Plant, report: Report = _quiet) -> Design:
     """Y_t inside the admissible steady outputs, with room for the terminal set."""
-    require(design, "gain", "tubes")
+    require(design, "gain", "lipschitz", "tubes")
     t0 = time.perf_counter()
     spec = design.spec
     sp = spec.design.setpoints
@@ -229,6 +229,7 @@ def step_setpoints(design: Design, plant: Plant, report: Report = _quiet) -> Des
     # keep those at which (5.5) and (lyap_ineq) hold on the steady states with room for them
     levels = s_max**2 * np.geomspace(1.0, 1e-4, 25)
     holding = []
+    ok_any = True
     for level in levels:
         mask = sub.admissible(level, inflation)
         if mask.sum() == 0:
@@ -239,18 +240,24 @@ def step_setpoints(design: Design, plant: Plant, report: Report = _quiet) -> Des
         if ok:
             holding.append(float(level))
     if not holding:
-        raise DesignError(
-            "the terminal conditions (invariance f(Omega) in X_f, Lyapunov decrease) fail at "
-            "every level: try a smaller zeta (design.terminal.zeta) or a shorter horizon"
+        report(
+            "  WARNING: the terminal conditions (invariance f(Omega) in X_f, Lyapunov decrease) "
+            "fail at every candidate level; Y_t is sized for its area only and `verify` will "
+            "fail: try a smaller zeta (design.terminal.zeta) or a shorter horizon"
         )
+        holding = [float(lv) for lv in levels if sub.admissible(lv, inflation).any()]
+        ok_any = False
+        if not holding:
+            raise DesignError("no admissible steady state leaves room for a terminal set")
     area = {lv: float(mg.admissible(lv, inflation).sum()) / adm0.sum() for lv in holding}
     enough = [lv for lv in holding if area[lv] >= sp.keep_area]
     rho_target = max(enough) if enough else max(holding, key=lambda lv: area[lv])
-    rho_dyn = max(holding)
+    rho_dyn = max(holding) if ok_any else 0.0
+    held = f"hold at {len(holding)}/{len(levels)} candidate levels" if ok_any else "FAIL"
     report(
-        f"  setpoints: {adm0.sum()}/{len(G)} grid points admissible; terminal conditions hold "
-        f"at {len(holding)}/{len(levels)} candidate levels (largest {rho_dyn:.4g}); target "
-        f"rho {rho_target:.4g} keeps {100 * area[rho_target]:.0f}% of the admissible region"
+        f"  setpoints: {adm0.sum()}/{len(G)} grid points admissible; terminal conditions "
+        f"{held}; target rho {rho_target:.4g} keeps {100 * area[rho_target]:.0f}% of the "
+        "admissible region"
     )
     room = mg.admissible(rho_target, inflation)
     extra_bad = np.zeros((0, spec.p))
@@ -312,7 +319,7 @@ def step_setpoints(design: Design, plant: Plant, report: Report = _quiet) -> Des
 
 def step_level(design: Design, plant: Plant, n_dirs: int = 400) -> Design:
     """ρ: the largest level with Ass. 5.2–5.5 and (lyap_ineq) on samples of Y_t."""
-    require(design, "gain", "tubes", "setpoints")
+    require(design, "gain", "lipschitz", "tubes", "setpoints")
     t0 = time.perf_counter()
     poly = design.setpoints.polytope
     samples = poly.interior_samples(design.spec.design.terminal.rho_samples, seed=1)
@@ -334,7 +341,10 @@ def step_level(design: Design, plant: Plant, n_dirs: int = 400) -> Design:
         return dynamic_conditions_hold(checker, xs_c, us_c, level, inflation, n_dirs)[0]
 
     rho = 0.0
-    if rho_ab > 0:
+    fixed = design.spec.design.terminal.rho
+    if fixed is not None:
+        rho, status = float(fixed), "fixed by the spec (design.terminal.rho)"
+    elif rho_ab > 0:
         target = min(design.setpoints.rho_target, rho_ab)
         upper = np.geomspace(rho_ab, target, 8) if rho_ab > target else np.array([rho_ab])
         lower = target * np.geomspace(1.0, 1e-3, 12)[1:]
@@ -344,6 +354,9 @@ def step_level(design: Design, plant: Plant, n_dirs: int = 400) -> Design:
                 break
         if 0 < rho < rho_ab:
             status = "reduced by the nonlinear conditions (5.5)/(lyap_ineq)"
+    if rho <= 0 < rho_ab:
+        rho = rho_ab
+        status = "FAILS (5.5)/(lyap_ineq) at every level; kept the largest level of Ass. 5.2-5.3"
     if rho <= 0:
         status = "no admissible level"
     rho_omega = (np.sqrt(rho) + inflation) ** 2

@@ -76,6 +76,7 @@ class TerminalOptions:
     check_grid: int = 31
     rho_samples: int = 4000
     lmi_slack: float = 0.1
+    rho: float | None = None
     K: np.ndarray | None = None
     P: np.ndarray | None = None
 
@@ -618,7 +619,7 @@ def _design(
     term = TerminalOptions()
     if node.has("terminal"):
         tn = node.child("terminal").mapping(
-            {"zeta", "lmi_grid", "check_grid", "rho_samples", "lmi_slack", "K", "P"}
+            {"zeta", "lmi_grid", "check_grid", "rho_samples", "lmi_slack", "rho", "K", "P"}
         )
         zeta = term.zeta
         if tn.has("zeta"):
@@ -640,6 +641,7 @@ def _design(
             rho_samples=(
                 tn.child("rho_samples").integer(minimum=10) if tn.has("rho_samples") else 4000
             ),
+            rho=tn.child("rho").number(positive=True) if tn.has("rho") else None,
             K=K,
             P=P,
         )

@@ -1,0 +1,117 @@
+"""Benchmark: certified bounds of |dF/dz| for the RK4 step of the four-tank plant.
+
+Run with ``python benchmarks/bench_certified_lipschitz.py [--rtol 0.01 0.001]``.
+
+``F(h, q, w)`` is one RK4 step (Ts = 15 s) of the quadruple-tank process; ``z = (h, q, w)``
+ranges over the operating box and ``g(z)`` is the flattened 4x8 Jacobian ``dF/dz``. For
+every entry the script reports the certified upper bound of ``sup |g_k|``, the best
+value found, the relative gap, the time and the number of boxes, and checks the bounds
+against 10^5 random points plus the 256 vertices.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import casadi as ca
+import numpy as np
+
+from rnmpct_cli.branch_and_bound import AbsSupBound, certified_abs_sup
+
+
+def four_tank_jacobian(ts: float = 15.0) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+    """z = (h1..h4, qa, qb, w1, w2) (8,) -> flattened (column-major) 4x8 Jacobian (32,)."""
+    s_area = 0.06
+    a1, a2, a3, a4 = 1.31e-4, 1.51e-4, 9.27e-5, 8.82e-5
+    grav, ga, gb = 9.81, 0.3, 0.4
+    z = ca.SX.sym("z", 8)
+    q = z[4:6]
+    w = z[6:8]
+
+    def f(h: ca.SX) -> ca.SX:
+        return ca.vertcat(
+            -a1 / s_area * ca.sqrt(2 * grav * h[0])
+            + a3 / s_area * ca.sqrt(2 * grav * h[2])
+            + (ga + w[0]) / (3600 * s_area) * q[0],
+            -a2 / s_area * ca.sqrt(2 * grav * h[1])
+            + a4 / s_area * ca.sqrt(2 * grav * h[3])
+            + (gb + w[1]) / (3600 * s_area) * q[1],
+            -a3 / s_area * ca.sqrt(2 * grav * h[2]) + (1 - (gb + w[1])) / (3600 * s_area) * q[1],
+            -a4 / s_area * ca.sqrt(2 * grav * h[3]) + (1 - (ga + w[0])) / (3600 * s_area) * q[0],
+        )
+
+    h = z[0:4]
+    k1 = f(h)
+    k2 = f(h + ts / 2 * k1)
+    k3 = f(h + ts / 2 * k2)
+    k4 = f(h + ts * k3)
+    h_next = h + ts / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    jac = ca.reshape(ca.jacobian(h_next, z), 32, 1)
+    lo = np.array([0.2, 0.2, 0.2, 0.2, 0.0, 0.0, -0.005, -0.005])
+    hi = np.array([1.36, 1.36, 1.30, 1.30, 3.26, 4.0, 0.005, 0.005])
+    return ca.Function("four_tank_jac", [z], [ca.densify(jac)]), lo, hi
+
+
+def sampled_max(fun: ca.Function, lo: np.ndarray, hi: np.ndarray, n: int, seed: int) -> np.ndarray:
+    """max |g| over n uniform points and all vertices; shape (K,)."""
+    rng = np.random.default_rng(seed)
+    d = lo.size
+    bits = (np.arange(2**d)[:, None] >> np.arange(d)[None, :]) & 1
+    pts = np.vstack([lo + (hi - lo) * rng.random((n, d)), np.where(bits.astype(bool), hi, lo)])
+    best = np.zeros(fun.numel_out(0))
+    for s in range(0, pts.shape[0], 50_000):
+        vals = np.abs(np.array(fun(pts[s : s + 50_000].T), dtype=float))
+        best = np.maximum(best, vals.max(axis=1))
+    return best
+
+
+def report(res: AbsSupBound, check: np.ndarray, label: str, verbose: bool) -> bool:
+    nz = res.upper > 0.0
+    rel = res.rel_gap[nz]
+    sound = bool(np.all(res.upper >= check))
+    print(
+        f"{label}: {res.seconds:6.2f} s, {res.n_boxes:7d} boxes, "
+        f"converged {int(res.converged[nz].sum())}/{int(nz.sum())} nonzero entries, "
+        f"worst rel. gap {rel.max():.2e}, structural zeros {int((~nz).sum())}, "
+        f"upper >= sampled max: {sound}"
+    )
+    if verbose:
+        print("   entry      lower          upper        rel.gap   sampled max")
+        for k in np.flatnonzero(nz):
+            i, j = k % 4, k // 4
+            print(
+                f"  J[{i},{j}]  {res.lower[k]:.8e}  {res.upper[k]:.8e}  "
+                f"{res.rel_gap[k]:.2e}  {check[k]:.8e}"
+            )
+    return sound
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rtol", type=float, nargs="+", default=[0.05, 0.01, 0.001])
+    parser.add_argument("--budget", type=float, default=60.0, help="time budget (s)")
+    parser.add_argument("--quiet", action="store_true", help="no per-entry table")
+    args = parser.parse_args()
+
+    t0 = time.perf_counter()
+    fun, lo, hi = four_tank_jacobian()
+    print(f"built RK4 Jacobian in {time.perf_counter() - t0:.2f} s")
+    t0 = time.perf_counter()
+    check = sampled_max(fun, lo, hi, 100_000, seed=12345)
+    print(
+        f"reference: max over 1e5 random points + 256 vertices ({time.perf_counter() - t0:.2f} s)"
+    )
+    ok = True
+    for rtol in args.rtol:
+        res = certified_abs_sup(fun, lo, hi, rtol=rtol, time_budget_s=args.budget)
+        ok &= report(res, check, f"rtol={rtol:g}", verbose=(rtol == 0.01 and not args.quiet))
+    # without the random sampling phase: lower bounds come from the search itself
+    res = certified_abs_sup(fun, lo, hi, rtol=0.01, n_samples=0, time_budget_s=args.budget)
+    ok &= report(res, check, "rtol=0.01, n_samples=0", verbose=False)
+    if not ok:
+        raise SystemExit("UNSOUND: a certified bound is below a sampled value")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,76 @@
+"""The command line end to end on the four-tank: design all -> verify -> inspect -> diff."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import ARTIFACT, CONFIGS
+
+
+def rnmpct(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "rnmpct_cli", *args], capture_output=True, text=True, cwd=cwd
+    )
+
+
+@pytest.fixture(scope="module")
+def designed(tmp_path_factory) -> Path:
+    art = tmp_path_factory.mktemp("cli") / "four_tank.h5"
+    res = rnmpct("design", "all", str(CONFIGS / "four_tank.yaml"), "-o", str(art))
+    assert res.returncode == 0, res.stderr
+    assert "all 21 checks pass" in res.stdout
+    return art
+
+
+def test_design_all_reproduces_the_reference_artifact(designed) -> None:
+    res = rnmpct("diff", str(designed), str(ARTIFACT))
+    assert res.returncode == 0, res.stderr
+    res = rnmpct("diff", str(designed), str(designed))
+    assert res.returncode == 0 and "no difference" in res.stdout
+
+
+def test_verify_and_report(designed, tmp_path) -> None:
+    report = tmp_path / "cert.md"
+    res = rnmpct(
+        "verify", str(designed), "--spec", str(CONFIGS / "four_tank.yaml"), "--report", str(report)
+    )
+    assert res.returncode == 0, res.stderr
+    text = report.read_text()
+    assert "ass5.5_invariance" in text and "| PASS |" in text
+    # --strict refuses what rests on sampling only
+    res = rnmpct("verify", str(designed), "--strict")
+    assert res.returncode == 1
+    assert "FAILED" in res.stderr
+
+
+def test_inspect_shows_every_group(designed) -> None:
+    res = rnmpct("inspect", str(designed))
+    assert res.returncode == 0, res.stderr
+    for word in ("L_x", "L_v", "L_w", "F(j)", "R(j)", "rho =", "Y_t vertices", "P"):
+        assert word in res.stdout, word
+
+
+def test_step_by_step_equals_design_all_prerequisites(tmp_path) -> None:
+    art = tmp_path / "steps.h5"
+    spec = str(CONFIGS / "four_tank.yaml")
+    res = rnmpct("design", "tubes", spec, "-o", str(art))
+    assert res.returncode == 2 and "rnmpct design terminal" in res.stderr
+    assert not art.exists()
+    assert rnmpct("design", "terminal", spec, "-o", str(art)).returncode == 0
+    res = rnmpct("design", "setpoints", spec, "-o", str(art))
+    assert res.returncode == 2 and "rnmpct design lipschitz" in res.stderr
+
+
+def test_diff_detects_a_change(designed, tmp_path) -> None:
+    import h5py
+
+    other = tmp_path / "changed.h5"
+    other.write_bytes(designed.read_bytes())
+    with h5py.File(other, "a") as h:
+        h["terminal/rho"][()] = float(h["terminal/rho"][()]) * 1.01
+    res = rnmpct("diff", str(designed), str(other))
+    assert res.returncode == 1
+    assert "/terminal/rho" in res.stderr
