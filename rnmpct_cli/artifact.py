@@ -193,13 +193,19 @@ def load_design(path: str | Path, spec_path: str | Path | None = None) -> Design
                 f"{path}: schema version {ver}, this rnmpct reads {SCHEMA_VERSION}: "
                 "re-run `rnmpct design all`"
             )
+        for key in ("spec_text", "spec_sha256", "horizon"):
+            if key not in h.attrs:
+                raise ArtifactError(f"{path}: malformed artifact (no root attribute '{key}')")
         text = str(h.attrs["spec_text"])
         try:
             spec = parse_spec(text, source=str(h.attrs.get("spec_source", path.name)))
         except SpecError as exc:
             raise ArtifactError(f"{path}: the embedded spec no longer validates: {exc}") from None
         if spec_path is not None:
-            other = Path(spec_path).read_text(encoding="utf-8")
+            try:
+                other = Path(spec_path).read_text(encoding="utf-8")
+            except (OSError, UnicodeDecodeError) as exc:
+                raise ArtifactError(f"{spec_path}: cannot read the spec: {exc}") from None
             if hashlib.sha256(other.encode()).hexdigest() != h.attrs["spec_sha256"]:
                 raise ArtifactError(
                     f"{path}: made from another spec than {spec_path} (sha256 differs): "

@@ -16,6 +16,7 @@ import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
+from rich.text import Text
 
 from .errors import RnmpctError
 
@@ -47,7 +48,7 @@ def _run(fn: Callable[[], T]) -> T:
     try:
         return fn()
     except RnmpctError as exc:
-        err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        err.print(Text("error: ", style="bold red") + Text(str(exc)), soft_wrap=True)
         raise typer.Exit(2) from None
 
 
@@ -372,7 +373,7 @@ def diff(
             out.print(f"no difference (rtol={rtol:g}, atol={atol:g})")
             return 0
         for name, what in rows:
-            err.print(f"differs: {name}: {what}", highlight=False)
+            err.print(Text(f"differs: {name}: {what}"))
         err.print(f"{len(rows)} dataset(s) differ")
         return 1
 

@@ -92,7 +92,12 @@ def parse_expression(text: str, symbols: Mapping[str, ca.SX | float]) -> ca.SX:
         tree = ast.parse(text.strip(), mode="eval")
     except SyntaxError as exc:
         raise ExpressionError(f"invalid syntax in {text!r}: {exc.msg}") from None
-    return _Walker(symbols).visit(tree.body, 0)
+    except (RecursionError, MemoryError):
+        raise ExpressionError(f"expression nested deeper than {MAX_DEPTH}") from None
+    try:
+        return _Walker(symbols).visit(tree.body, 0)
+    except (RecursionError, MemoryError):
+        raise ExpressionError(f"expression nested deeper than {MAX_DEPTH}") from None
 
 
 class _Walker:

@@ -205,7 +205,10 @@ class _Node:
                     raise self.fail(f"expected a number, got the string {self.value!r}") from None
             else:
                 raise self.fail(f"expected a number, got {_kind(v)}")
-        v = float(v)
+        try:
+            v = float(v)
+        except OverflowError:
+            raise self.fail("expected a finite number, got one too large for a float") from None
         if not math.isfinite(v):
             raise self.fail(f"expected a finite number, got {v}")
         if positive and v <= 0:
@@ -258,6 +261,8 @@ class _Node:
             mat = np.diag(self.vector(size))
         else:
             mat = self.matrix(size, size)
+        if np.abs(mat).max() > 1e150:
+            raise self.fail("entries too large (above 1e150): rescale the weight")
         if not np.allclose(mat, mat.T, rtol=0, atol=1e-12 * max(1.0, np.abs(mat).max())):
             raise self.fail("expected a symmetric matrix")
         eig = np.linalg.eigvalsh(0.5 * (mat + mat.T))
@@ -368,6 +373,19 @@ def parse_spec(text: str, source: str = "spec") -> PlantSpec:
     output_exprs = tuple(
         _expr(root.child("outputs").child(i).child("expr"), xu_symbols) for i in range(p)
     )
+    pert_names = {v.name for v in perts}
+    for i, out_expr in enumerate(output_exprs):
+        used = {str(v) for v in ca.symvar(parse_expression(out_expr, xu_symbols))}
+        if used & pert_names:
+            raise (
+                root.child("outputs")
+                .child(i)
+                .child("expr")
+                .fail(
+                    f"depends on the perturbation {sorted(used & pert_names)[0]!r} (through a "
+                    "definition); y = h(x, u) may use states, inputs and parameters only"
+                )
+            )
 
     cons = root.child("constraints").mapping({"x", "u"}, {"x", "u"})
     x_min, x_max = _box(cons.child("x"), n)
@@ -381,7 +399,7 @@ def parse_spec(text: str, source: str = "spec") -> PlantSpec:
     T = mpc.child("T").weight(p, definite=True)
 
     steady = _steady_state(root, states, inputs, outputs, params, names)
-    if steady is None and p != m:
+    if (steady is None or steady.x is None) and p != m:
         raise root.child("outputs").fail(
             f"without a closed-form steady_state the steady-state map needs as many outputs as "
             f"inputs (got {p} outputs, {m} inputs); add steady_state.x and steady_state.u"
@@ -438,7 +456,8 @@ def _check_name(node: _Node, name: str) -> None:
 
 def _claim(names: dict[str, str], name: str, kind: str, node: _Node) -> None:
     if name in names:
-        raise node.fail(f"name '{name}' is already used by a {names[name]}")
+        article = "an" if names[name][0] in "aeiou" else "a"
+        raise node.fail(f"name '{name}' is already used by {article} {names[name]}")
     names[name] = kind
 
 
@@ -625,6 +644,8 @@ def _design(
         if tn.has("zeta"):
             zn = tn.child("zeta")
             vals = zn.value if isinstance(zn.value, list) else [zn.value]
+            if not vals:
+                raise zn.fail("expected at least one contraction factor in (0, 1)")
             zeta = tuple(_Node(v, zn.path, zn.source).number() for v in vals)
             for z in zeta:
                 if not 0 < z < 1:

@@ -1,0 +1,234 @@
+"""CLI error handling for artifacts, and the help texts.
+
+Every user error (missing, foreign, incomplete or stale artifact) must exit with code 2 and
+print exactly one line on stderr, without a traceback, and must not touch the artifact.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+FOUR_TANK = ROOT / "configs" / "four_tank.yaml"
+TIMEOUT = 300
+
+
+def _rnmpct() -> list[str]:
+    """The console script next to the running interpreter (the venv's), else ``-c``."""
+    script = Path(sys.executable).with_name("rnmpct")
+    if script.is_file():
+        return [str(script)]
+    return [sys.executable, "-c", "from rnmpct_cli.cli import app; app()"]
+
+
+@dataclass(frozen=True)
+class Result:
+    returncode: int
+    stdout: str
+    stderr: str
+
+    def report(self) -> str:
+        return f"exit {self.returncode}\nstderr:\n{self.stderr}\nstdout:\n{self.stdout}"
+
+
+def run(*args: str | Path, cwd: Path, columns: int | None = None) -> Result:
+    env = dict(os.environ)
+    if columns is not None:
+        env["COLUMNS"] = str(columns)
+    proc = subprocess.run(
+        [*_rnmpct(), *map(str, args)],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT,
+        env=env,
+    )
+    return Result(proc.returncode, proc.stdout, proc.stderr)
+
+
+def assert_user_error(res: Result, *fragments: str) -> str:
+    """Exit 2, exactly one line on stderr containing every fragment, no traceback."""
+    assert res.returncode == 2, res.report()
+    assert "Traceback" not in res.stderr + res.stdout, res.report()
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.report()
+    line = lines[0]
+    assert line.startswith("error: "), res.report()
+    for frag in fragments:
+        assert frag in line, f"{frag!r} not in {line!r}"
+    return line
+
+
+def _sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _listing(directory: Path) -> list[str]:
+    return sorted(p.name for p in directory.iterdir())
+
+
+# --------------------------------------------------------------------------------------
+# artifacts that cannot be read
+# --------------------------------------------------------------------------------------
+
+
+def test_verify_missing_artifact(tmp_path: Path) -> None:
+    res = run("verify", "missing.h5", cwd=tmp_path)
+    assert_user_error(res, "missing.h5", "no such artifact")
+    assert _listing(tmp_path) == []
+
+
+def test_inspect_non_hdf5_file(tmp_path: Path) -> None:
+    notes = tmp_path / "notes.h5"
+    notes.write_text("this is not an HDF5 file\n", encoding="utf-8")
+    before = _sha(notes)
+    res = run("inspect", notes.name, cwd=tmp_path)
+    assert_user_error(res, "notes.h5", "not an HDF5 file")
+    assert _sha(notes) == before
+    assert _listing(tmp_path) == ["notes.h5"]
+
+
+def test_inspect_foreign_hdf5_file(tmp_path: Path) -> None:
+    with h5py.File(tmp_path / "foreign.h5", "w") as h:
+        h.attrs["schema"] = "something-else"
+        h.create_dataset("x", data=[1.0, 2.0])
+    res = run("inspect", "foreign.h5", cwd=tmp_path)
+    assert_user_error(res, "foreign.h5", "not an rnmpct design artifact")
+
+
+def test_inspect_malformed_artifact_without_spec_text(tmp_path: Path) -> None:
+    with h5py.File(tmp_path / "broken.h5", "w") as h:
+        h.attrs["schema"] = "rnmpct-design"
+        h.attrs["schema_version"] = 1
+    res = run("inspect", "broken.h5", cwd=tmp_path)
+    assert_user_error(res, "broken.h5")
+
+
+def test_verify_missing_artifact_with_brackets_in_name(tmp_path: Path) -> None:
+    res = run("verify", "run[/x].h5", cwd=tmp_path)
+    assert_user_error(res, "run[/x].h5", "no such artifact")
+
+
+# --------------------------------------------------------------------------------------
+# a partial artifact: only the terminal step (K, P) has been run
+# --------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def partial(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """``rnmpct design terminal four_tank.yaml -o art.h5`` in a fresh directory."""
+    d = tmp_path_factory.mktemp("partial")
+    spec = d / "four_tank.yaml"
+    spec.write_bytes(FOUR_TANK.read_bytes())
+    res = run("design", "terminal", spec.name, "-o", "art.h5", cwd=d)
+    assert res.returncode == 0, res.report()
+    art = d / "art.h5"
+    assert art.is_file()
+    with h5py.File(art, "r") as h:
+        assert "terminal" in h and "lipschitz" not in h
+    return spec, art
+
+
+def test_tubes_without_lipschitz_names_the_missing_step(partial: tuple[Path, Path]) -> None:
+    spec, art = partial
+    before = _sha(art)
+    listing = _listing(art.parent)
+    res = run("design", "tubes", spec.name, "-o", art.name, cwd=art.parent)
+    line = assert_user_error(res, "lipschitz", "rnmpct design lipschitz")
+    assert "group" in line or "missing" in line or "no " in line, line
+    assert _sha(art) == before, "a refused step rewrote the artifact"
+    assert _listing(art.parent) == listing, "a refused step left a file behind"
+
+
+def test_verify_with_another_spec_is_a_hash_mismatch(
+    partial: tuple[Path, Path], tmp_path: Path
+) -> None:
+    spec, art = partial
+    other = tmp_path / "other.yaml"
+    # the same plant, but a different text: the artifact must still be refused
+    other.write_text(spec.read_text(encoding="utf-8") + "# edited\n", encoding="utf-8")
+    before = _sha(art)
+    res = run("verify", art, "--spec", other, cwd=tmp_path)
+    line = assert_user_error(res, "art.h5", "other.yaml", "sha256")
+    assert re.search(r"another spec|differs|mismatch", line), line
+    assert _sha(art) == before
+    assert _listing(tmp_path) == ["other.yaml"]
+
+
+def test_design_step_with_another_spec_is_a_hash_mismatch(
+    partial: tuple[Path, Path], tmp_path: Path
+) -> None:
+    spec, art = partial
+    other = tmp_path / "other.yaml"
+    other.write_text(spec.read_text(encoding="utf-8").replace("horizon: 4", "horizon: 5"))
+    before = _sha(art)
+    listing = _listing(art.parent)
+    res = run("design", "lipschitz", other, "-o", art, cwd=tmp_path)
+    assert_user_error(res, "art.h5", "other.yaml", "sha256")
+    assert _sha(art) == before
+    assert _listing(art.parent) == listing
+
+
+def test_verify_with_missing_spec_file(partial: tuple[Path, Path], tmp_path: Path) -> None:
+    _, art = partial
+    res = run("verify", art, "--spec", "nope.yaml", cwd=tmp_path)
+    assert_user_error(res, "nope.yaml")
+
+
+# --------------------------------------------------------------------------------------
+# help
+# --------------------------------------------------------------------------------------
+
+
+def _flat(text: str) -> str:
+    """Help text without the box drawing and line breaks of rich's panels."""
+    text = re.sub(r"[│╭╮╰╯─┃━┏┓┗┛]", " ", text)
+    return re.sub(r"\s+", " ", text)
+
+
+@pytest.mark.parametrize(
+    ("args", "phrases"),
+    [
+        pytest.param(
+            ("--help",),
+            ["Robust nonlinear MPC for tracking", "offline design", "design", "verify", "inspect"],
+            id="rnmpct",
+        ),
+        pytest.param(
+            ("design", "--help"),
+            [
+                "Offline design steps",
+                "prerequisite step is missing",
+                "terminal",
+                "lipschitz",
+                "tubes",
+                "setpoints",
+                "all",
+            ],
+            id="design",
+        ),
+        pytest.param(
+            ("design", "all", "--help"),
+            ["The whole pipeline", "verification", "--output", "--max-tries", "Plant spec"],
+            id="design-all",
+        ),
+    ],
+)
+def test_help(args: tuple[str, ...], phrases: list[str], tmp_path: Path) -> None:
+    res = run(*args, cwd=tmp_path, columns=120)
+    assert res.returncode == 0, res.report()
+    assert "Traceback" not in res.stderr, res.report()
+    text = _flat(res.stdout)
+    assert "Usage: rnmpct" in text, res.stdout
+    for phrase in phrases:
+        assert phrase in text, f"{phrase!r} not in help:\n{res.stdout}"
+    assert _listing(tmp_path) == []
