@@ -185,8 +185,16 @@ def design_all_cmd(
 
             d, _log = design_all(s, report=report, max_tries=max_tries)
         _save(output, d)
-        checks = verify_design(d, build_plant(s))
-        return _print_checks(checks)
+        plant = build_plant(s)
+        checks = verify_design(d, plant)
+        code = _print_checks(checks)
+        if code:
+            from .diagnostics import diagnose
+
+            out.print("[bold]diagnosis:[/]")
+            for line in diagnose(d, plant).advice:
+                out.print(Text("- " + line))
+        return code
 
     code = _run(go)
     if code:

@@ -436,6 +436,25 @@ def design_all(
             log.append(what + f": {exc}")
             report(f"  {exc}")
             last_error = exc
+            if "terminal LMI" in str(exc) and spec.design.terminal.K is None:
+                from .diagnostics import zeta_threshold
+                from .terminal import _vertices_in_box
+
+                _, A, B = _vertices_in_box(
+                    plant,
+                    cur,
+                    cur.design.setpoints.region_min,
+                    cur.design.setpoints.region_max,
+                    cur.design.terminal.lmi_grid,
+                )
+                zmin = zeta_threshold(cur, A, B) if len(A) else float("nan")
+                if np.isfinite(zmin):
+                    nxt = min(0.995, zmin + 0.02)
+                    report(
+                        f"  diagnosis: the LMIs are feasible for zeta >= {zmin:.3f}; "
+                        f"next try with zeta = {nxt:.3f}"
+                    )
+                    zetas.insert(zi + 1, nxt)
         # next try: another zeta first, then a smaller region, then a longer horizon
         if zi + 1 < len(zetas):
             zi += 1

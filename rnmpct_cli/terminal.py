@@ -102,6 +102,7 @@ def solve_gain_lmi(
     d_x: np.ndarray,
     d_u: np.ndarray,
     contraction_slack: float = 0.0,
+    fallback: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, float, str]:
     """Solve the LMIs for ``K, P`` over the vertices ``(A_j, B_j)``; see the module doc.
 
@@ -109,8 +110,43 @@ def solve_gain_lmi(
     contraction LMI is imposed with ``ζ (1 − contraction_slack)``.
     Returns ``K, P, log det W, status``; raises :class:`DesignError` when infeasible.
     """
+    # solve in coordinates scaled by the margins (x = D_x x~, u = D_u u~): the LMIs are
+    # invariant under this change of variables and the solver is far better conditioned
+    Dx, Du = np.asarray(d_x, dtype=float), np.asarray(d_u, dtype=float)
+    At = A / Dx[None, :, None] * Dx[None, None, :]
+    Bt = B / Dx[None, :, None] * Du[None, None, :]
+    Qt = Q * np.outer(Dx, Dx)
+    Rt = R * np.outer(Du, Du)
+    Wt, Yt, status = _solve_scaled_lmi(
+        At, Bt, Qt, Rt, zeta * (1.0 - contraction_slack), zeta, fallback
+    )
+    Kt = Yt @ np.linalg.inv(Wt)
+    # an "inaccurate" solution is only accepted if it satisfies the LMIs it was asked for
+    c_res, d_res = lmi_residuals(
+        Kt, np.linalg.inv(Wt), At, Bt, Qt, Rt, zeta * (1 - contraction_slack)
+    )
+    if max(c_res.max(), d_res.max()) > 1e-7:
+        raise DesignError(
+            f"terminal LMI for zeta={zeta:g}: the solver's point violates the LMIs by "
+            f"{max(c_res.max(), d_res.max()):.2g} ({status}); try a larger zeta"
+        )
+    K = Kt * Du[:, None] / Dx[None, :]
+    P = np.linalg.inv(Wt) / np.outer(Dx, Dx)
+    logdet_W = float(np.linalg.slogdet(Wt)[1] + 2 * np.log(Dx).sum())
+    return K, 0.5 * (P + P.T), logdet_W, status
+
+
+def _solve_scaled_lmi(
+    A: np.ndarray,
+    B: np.ndarray,
+    Q: np.ndarray,
+    R: np.ndarray,
+    zeta_lmi: float,
+    zeta: float,
+    fallback: bool,
+) -> tuple[np.ndarray, np.ndarray, str]:
+    """The LMIs with unit margins; returns ``W``, ``Y`` and the solver status."""
     N, n, m = B.shape
-    zeta_lmi = zeta * (1.0 - contraction_slack)
     Qh, Rh = _sqrtm_psd(Q), _sqrtm_psd(R)
     W = cp.Variable((n, n), symmetric=True)
     Y = cp.Variable((m, n))
@@ -129,29 +165,26 @@ def solve_gain_lmi(
             )
             >> 0
         )
-    fit = [W[i, i] <= d_x[i] ** 2 for i in range(n)]
+    fit = [W[i, i] <= 1.0 for i in range(n)]
     for i in range(m):
-        fit.append(
-            cp.bmat([[np.array([[d_u[i] ** 2]]), Y[i : i + 1, :]], [Y[i : i + 1, :].T, W]]) >> 0
-        )
+        fit.append(cp.bmat([[np.ones((1, 1)), Y[i : i + 1, :]], [Y[i : i + 1, :].T, W]]) >> 0)
     prob = cp.Problem(cp.Maximize(cp.log_det(W)), cons + fit)
     try:
         prob.solve(solver=cp.CLARABEL)
-    except cp.error.SolverError:
-        try:  # Clarabel gave up numerically: one retry with SCS before declaring failure
-            prob.solve(solver=cp.SCS, eps=1e-8, max_iters=200_000)
-        except cp.error.SolverError as exc:
+    except cp.error.SolverError as exc:
+        if not fallback:
             raise DesignError(f"terminal LMI: solver failure for zeta={zeta:g}: {exc}") from None
+        try:  # Clarabel gave up numerically: one retry with SCS before declaring failure
+            prob.solve(solver=cp.SCS, eps=1e-7, max_iters=20_000)
+        except cp.error.SolverError as exc2:
+            raise DesignError(f"terminal LMI: solver failure for zeta={zeta:g}: {exc2}") from None
     status = prob.status
     if status not in ("optimal", "optimal_inaccurate") or W.value is None:
         raise DesignError(
             f"terminal LMI infeasible for zeta={zeta:g} ({status}): try a larger zeta "
             f"(design.terminal.zeta) or a smaller design.setpoints.region"
         )
-    Wv = 0.5 * (W.value + W.value.T)
-    K = Y.value @ np.linalg.inv(Wv)
-    P = np.linalg.inv(Wv)
-    return K, 0.5 * (P + P.T), float(prob.value), status
+    return 0.5 * (W.value + W.value.T), Y.value, status
 
 
 def region_grid(lo: np.ndarray, hi: np.ndarray, k: int) -> np.ndarray:
@@ -217,6 +250,20 @@ def design_gain(
         seconds=time.perf_counter() - t0,
         lmi_points=ys_lmi[inside],
     )
+
+
+def _vertices_in_box(
+    plant: Plant, spec, lo: np.ndarray, hi: np.ndarray, k: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Steady outputs of a k-per-axis grid of [lo, hi] whose equilibrium lies in X x U, and
+    their linearisations: ``(ys (N,p), A (N,n,n), B (N,n,m))``."""
+    from .plant import steady_state
+
+    ys = region_grid(lo, hi, k)
+    ss = steady_state(plant, ys)
+    ok = ss.ok & _in_box(ss.x, spec.x_min, spec.x_max) & _in_box(ss.u, spec.u_min, spec.u_max)
+    A, B = plant.linearise(ss.x[ok], ss.u[ok])
+    return ys[ok], A, B
 
 
 def _in_box(v: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
