@@ -390,5 +390,200 @@ def diff(
         raise typer.Exit(code)
 
 
+def _floats(text: str, what: str, size: int) -> np.ndarray:
+    from .errors import RnmpctError as _E
+
+    try:
+        vals = np.array([float(v) for v in text.split(",")], dtype=float)
+    except ValueError:
+        raise _E(f"{what}: expected {size} comma-separated numbers, got {text!r}") from None
+    if vals.size != size or not np.isfinite(vals).all():
+        raise _E(f"{what}: expected {size} finite comma-separated numbers, got {text!r}")
+    return vals
+
+
+def _parse_schedule(text: str, p: int) -> list[tuple[np.ndarray, int]]:
+    """``"0.65,0.65:100;0.35,0.35:100"`` -> [(y, steps), ...]."""
+    from .errors import RnmpctError as _E
+
+    items = []
+    for part in text.split(";"):
+        if ":" not in part:
+            raise _E(f"--setpoints: expected 'y1,...,y{p}:steps;...', got {part!r}")
+        ys, steps = part.split(":", 1)
+        try:
+            k = int(steps)
+        except ValueError:
+            raise _E(f"--setpoints: steps must be an integer, got {steps!r}") from None
+        if k < 1:
+            raise _E(f"--setpoints: steps must be >= 1, got {k}")
+        items.append((_floats(ys, "--setpoints", p), k))
+    return items
+
+
+@app.command()
+def simulate(
+    artifact: ArtArg,
+    spec: Annotated[Path | None, typer.Option(help="Refuse if made from another spec.")] = None,
+    w: Annotated[str | None, typer.Option(help="Constant perturbation 'w1,w2,...'.")] = None,
+    w_grid: Annotated[
+        bool,
+        typer.Option(
+            "--w-grid",
+            help="The paper's 10^r grid of constant w (10 x 10 = 100 runs for the four-tank).",
+        ),
+    ] = False,
+    w_random: Annotated[int, typer.Option(help="N runs with time-varying w uniform in W.")] = 0,
+    w_vertices: Annotated[int, typer.Option(help="N runs with w at random vertices of W.")] = 0,
+    seed: Annotated[int, typer.Option(help="Seed of --w-random / --w-vertices.")] = 0,
+    setpoints: Annotated[
+        str | None,
+        typer.Option(
+            help="Setpoint schedule 'y1,y2:steps;y1,y2:steps' (default: the spec's scenario)."
+        ),
+    ] = None,
+    steps: Annotated[int | None, typer.Option(help="Total samples (scales the schedule).")] = None,
+    x0: Annotated[str | None, typer.Option(help="Initial state 'x1,...' (default: spec).")] = None,
+    workers: Annotated[int, typer.Option(help="Local worker processes (0 = all cores).")] = 0,
+    scheduler: Annotated[
+        str | None,
+        typer.Option(help="dask.distributed scheduler address: run the sweep on that cluster."),
+    ] = None,
+    output: Annotated[Path, typer.Option("-o", "--output", help="Results file (HDF5).")] = Path(
+        "results.h5"
+    ),
+    plots: Annotated[Path | None, typer.Option(help="Write Fig. 1-3 PNGs to this folder.")] = None,
+) -> None:
+    """Run the robust MPC for tracking in closed loop with the perturbed plant: one run (the
+    spec's scenario by default) or sweeps over perturbations, with a summary per run."""
+    import os
+
+    from .artifact import file_sha256, load_design
+    from .pipeline import require
+    from .simulation import (
+        Scenario,
+        constant_w_scenarios,
+        expand_schedule,
+        random_w_scenarios,
+        run_sweep,
+        spec_schedule,
+        write_results,
+    )
+
+    def go() -> int:
+        d = load_design(artifact, spec)
+        require(d, "gain", "lipschitz", "tubes", "setpoints", "level")
+        s = d.spec
+        if s.scenario is None and (setpoints is None or x0 is None):
+            raise RnmpctError(f"{artifact}: the spec has no scenario: give --setpoints and --x0")
+        x_init = _floats(x0, "--x0", s.n) if x0 is not None else s.scenario.x0
+        if setpoints is not None:
+            sched = _parse_schedule(setpoints, s.p)
+            if steps is not None:
+                total = sum(k for _, k in sched)
+                sched = [(y, max(1, round(k * steps / total))) for y, k in sched]
+            y_t = expand_schedule(sched, s.p)
+        else:
+            total = sum(k for _, k in s.scenario.setpoints)
+            y_t = spec_schedule(s, 1.0 if steps is None else steps / total)
+        T = y_t.shape[0]
+        scen: list[Scenario] = []
+        if w_grid:
+            scen += constant_w_scenarios(s, x0=x_init, schedule=y_t)
+        if w_random:
+            scen += random_w_scenarios(s, w_random, seed=seed, x0=x_init, schedule=y_t)
+        if w_vertices:
+            scen += random_w_scenarios(
+                s, w_vertices, seed=seed, kind="vertices", x0=x_init, schedule=y_t
+            )
+        if w is not None or not scen:
+            wv = _floats(w, "--w", s.r) if w is not None else s.scenario.w
+            big = np.abs(wv) > s.w_bar * (1 + 1e-12)
+            if big.any():
+                i = int(np.flatnonzero(big)[0])
+                raise RnmpctError(
+                    f"--w: |w[{i}]| = {abs(wv[i]):g} exceeds its bound {s.w_bar[i]:g}"
+                )
+            scen.insert(
+                0,
+                Scenario(
+                    np.asarray(x_init, float),
+                    y_t,
+                    np.tile(wv, (T, 1)),
+                    name=f"w={np.round(wv, 6).tolist()}",
+                ),
+            )
+        n_workers = workers if workers > 0 else (os.cpu_count() or 1)
+        n_workers = min(n_workers, len(scen))
+        with out.status(
+            f"simulating {len(scen)} run(s) of {T} samples on "
+            f"{'dask ' + scheduler if scheduler else f'{n_workers} worker(s)'} ..."
+        ):
+            results = run_sweep(artifact, scen, workers=n_workers, scheduler=scheduler)
+        write_results(output, results, file_sha256(artifact), _command())
+        out.print(f"wrote {output} ({len(results)} run(s))")
+        return _print_runs(d, results, plots)
+
+    code = _run(go)
+    if code:
+        raise typer.Exit(code)
+
+
+def _print_runs(d, results, plots: Path | None) -> int:
+    from .simulation import summary
+
+    table = Table(title="closed loop (violations of the hard constraints must be <= 0)")
+    for col in (
+        "run",
+        "max x viol.",
+        "max u viol.",
+        "|y(T) - y_s*|",
+        "|y_s(T) - y_s*|",
+        "mean ms",
+        "p95 ms",
+        "fallbacks",
+    ):
+        table.add_column(col, justify="right" if col != "run" else "left")
+    worst = -np.inf
+    rows = [summary(r, d) for r in results]
+    for r, sm in zip(results, rows, strict=True):
+        worst = max(worst, sm["x_violation"], sm["u_violation"])
+        table.add_row(
+            r.name,
+            f"{sm['x_violation']:.3g}",
+            f"{sm['u_violation']:.3g}",
+            f"{sm['final_output_distance']:.2e}",
+            f"{sm['final_ys_distance']:.2e}",
+            f"{1e3 * sm['solve_time_mean']:.2f}",
+            f"{1e3 * sm['solve_time_p95']:.2f}",
+            str(sm["fallbacks"]),
+        )
+    if len(results) <= 20:
+        out.print(table)
+    else:
+        dist = np.array([sm["final_output_distance"] for sm in rows])
+        fb = sum(sm["fallbacks"] for sm in rows)
+        mean = np.mean([sm["solve_time_mean"] for sm in rows])
+        out.print(
+            f"{len(results)} runs: largest constraint violation {worst:.3g}, final "
+            f"|y - y_s*| max {dist.max():.2e} (median {np.median(dist):.2e}), mean "
+            f"solve time {1e3 * mean:.2f} ms, {fb} fallback(s)"
+        )
+    if plots is not None:
+        from .plots import plot_inputs, plot_setpoints, plot_states
+
+        plots.mkdir(parents=True, exist_ok=True)
+        for f in (
+            plot_setpoints(d, plots / "fig1_setpoints.png"),
+            plot_states(d, results, plots / "fig2_states.png"),
+            plot_inputs(d, results, plots / "fig3_inputs.png"),
+        ):
+            out.print(f"wrote {f}")
+    if worst > 0:
+        err.print(f"[bold red]constraint violated by {worst:.3g}[/]")
+        return 1
+    return 0
+
+
 def main() -> None:  # pragma: no cover
     app()

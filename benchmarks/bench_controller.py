@@ -1,0 +1,250 @@
+"""Per-step time of TrackingMPC against a plain casadi.Opti + IPOPT baseline.
+
+Run as ``python benchmarks/bench_controller.py [--steps 200] [--growth-steps 80]``.
+
+In one process, on the four-tank case study with the paper's K, P, L_x, printed F(0) row
+and ρ = 0.1273 (Y_t ⊆ [0.35, 0.95]², see ``rnmpct_cli.simulation.design_from_tables``) and
+the constant perturbation w = (0.005, −0.005):
+
+1. one closed loop driven by :class:`rnmpct_cli.controller.TrackingMPC` (default options:
+   sqpmethod + qpOASES, exact Hessian, warm-started primal and dual from the shifted
+   previous solution);
+2. the same closed loop driven by the same problem P_Np written the way most users would:
+   ``casadi.Opti`` (MX), multiple shooting, IPOPT, warm-started with ``opti.set_initial``
+   from the previous solution;
+3. the largest difference of the two closed loops (states, outputs, inputs) and the ratio
+   of the median per-step times (each step: everything from the measured state to the
+   applied input);
+4. the growth of the median step time with N_p in (4, 8, 16, 32), for the default
+   (``shooting="auto"``), multiple and single shooting, and the baseline. For N_p > 4 the stage
+   bounds beyond j = 4 repeat those of stage 4 (R(j) = R(4)): the published tubes grow
+   with the spectral radius 1.1 of L_x and leave no admissible setpoint at N_p = 32, so the
+   padded tubes keep the problem the same size-for-size apart from N_p. Y_t and ρ are kept.
+
+Exit code 1 when the closed loops differ by more than 1e-6 in the states.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from rnmpct_cli.controller import ControllerOptions, TrackingMPC  # noqa: E402
+from rnmpct_cli.pipeline import Design  # noqa: E402
+from rnmpct_cli.plant import Plant, build_plant  # noqa: E402
+from rnmpct_cli.simulation import design_from_tables, spec_schedule  # noqa: E402
+from rnmpct_cli.spec import load_spec  # noqa: E402
+from rnmpct_cli.tubes import Tubes, tightened_bounds  # noqa: E402
+
+PAPER_K = np.array([[-0.2117, -1.0663, 1.0632, -2.2400], [-2.9453, 0.3358, -2.9568, 1.5166]])
+PAPER_P = np.array(
+    [
+        [23.7301, -4.6424, 10.2060, -8.5938],
+        [-4.6425, 8.8324, -4.7139, 3.8709],
+        [10.2060, -4.7139, 12.6887, -7.8934],
+        [-8.5938, 3.8709, -7.8934, 9.4075],
+    ]
+)
+PAPER_LX = np.array(
+    [
+        [0.9388, 0.0250, 0.1375, 0.0500],
+        [0.0850, 0.9388, 0.0795, 0.1600],
+        [0.1225, 0.0145, 0.8375, 0.0750],
+        [0.0125, 0.0600, 0.0600, 0.8500],
+    ]
+)
+PAPER_LW = np.array([[0.2400, 0.0125], [0.0088, 0.2638], [0.00006, 0.2675], [0.2450, 0.0125]])
+PAPER_F0 = np.array([0.0019, 0.0020, 0.0020, 0.0019])
+W_RUN = np.array([0.005, -0.005])
+
+
+def paper_design() -> tuple[Design, Plant]:
+    spec = load_spec(ROOT / "configs" / "four_tank.yaml")
+    plant = build_plant(spec)
+    d = design_from_tables(
+        spec,
+        plant,
+        PAPER_K,
+        PAPER_P,
+        PAPER_LX,
+        PAPER_LW,
+        0.1273,
+        np.array([0.35, 0.35]),
+        np.array([0.95, 0.95]),
+        F0=PAPER_F0,
+    )
+    return d, plant
+
+
+def padded(design: Design, N: int) -> Design:
+    """The design with horizon N: stage bounds j > N_p repeat those of stage N_p."""
+    tb, spec = design.tubes, design.spec
+    n0 = tb.horizon
+    idx = np.minimum(np.arange(N + 1), n0)
+    F, R = tb.F[idx], tb.R[idx]
+    bounds = tightened_bounds(R, design.gain.K, spec.x_min, spec.x_max, spec.u_min, spec.u_max)
+    return dataclasses.replace(design, tubes=Tubes(F, R, *bounds), horizon=N)
+
+
+class OptiBaseline:
+    """P_Np(x, y_t) with casadi.Opti + IPOPT, warm-started with set_initial (primal)."""
+
+    def __init__(self, design: Design, plant: Plant, tol: float = 1e-10) -> None:
+        spec, tb = design.spec, design.tubes
+        n, m, p, N = spec.n, spec.m, spec.p, tb.horizon
+        K, P, Q, R, T = design.gain.K, design.gain.P, spec.Q, spec.R, spec.T
+        poly = design.setpoints.polytope
+        opti = ca.Opti()
+        X = opti.variable(n, N + 1)
+        V = opti.variable(m, N)
+        ys = opti.variable(p)
+        x0 = opti.parameter(n)
+        yt = opti.parameter(p)
+        xs, us = plant.closed_form(ys)
+        opti.subject_to(X[:, 0] == x0)
+        J = (ys - yt).T @ T @ (ys - yt)
+        for j in range(N):
+            u = K @ (X[:, j] - xs) + V[:, j]
+            J += (X[:, j] - xs).T @ Q @ (X[:, j] - xs) + (V[:, j] - us).T @ R @ (V[:, j] - us)
+            opti.subject_to(X[:, j + 1] == plant.f(X[:, j], u, np.zeros(spec.r)))
+            if j >= 1:
+                opti.subject_to(opti.bounded(tb.x_lo[j], X[:, j], tb.x_hi[j]))
+            opti.subject_to(opti.bounded(tb.u_lo[j], u, tb.u_hi[j]))
+        dN = X[:, N] - xs
+        J += dN.T @ P @ dN
+        opti.subject_to(dN.T @ P @ dN <= design.level.rho)
+        opti.subject_to(opti.bounded(spec.x_min, X[:, N], spec.x_max))
+        opti.subject_to(poly.A @ ys <= poly.b)
+        opti.minimize(J)
+        opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes", "tol": tol})
+        self.opti, self.X, self.V, self.ys, self.x0, self.yt = opti, X, V, ys, x0, yt
+        self.K, self.u_min, self.u_max = K, spec.u_min, spec.u_max
+        self.closed_form = plant.closed_form
+        self.prev: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.centre = poly.vertices.mean(axis=0)
+        self.N, self.failures = N, 0
+
+    def step(self, x: np.ndarray, y_t: np.ndarray) -> np.ndarray:
+        o = self.opti
+        o.set_value(self.x0, x)
+        o.set_value(self.yt, y_t)
+        if self.prev is None:  # cold start: centre of Y_t, v = u_s, x̂ = x
+            _, us = self.closed_form(self.centre)
+            o.set_initial(self.X, np.tile(x[:, None], (1, self.N + 1)))
+            o.set_initial(self.V, np.tile(np.asarray(us), (1, self.N)))
+            o.set_initial(self.ys, self.centre)
+        else:
+            o.set_initial(self.X, self.prev[0])
+            o.set_initial(self.V, self.prev[1])
+            o.set_initial(self.ys, self.prev[2])
+        try:
+            sol = o.solve()
+            val = sol.value
+        except RuntimeError:  # IPOPT failed: take its last iterate
+            self.failures += 1
+            val = o.debug.value
+        Xv = np.asarray(val(self.X)).reshape(-1, self.N + 1)
+        Vv = np.asarray(val(self.V)).reshape(-1, self.N)
+        ysv = np.asarray(val(self.ys)).reshape(-1)
+        self.prev = (Xv, Vv, ysv)
+        xs, _ = self.closed_form(ysv)
+        u = self.K @ (x - np.asarray(xs).ravel()) + Vv[:, 0]
+        return np.clip(u, self.u_min, self.u_max)
+
+
+def closed_loop(step, plant: Plant, x0: np.ndarray, y_t: np.ndarray) -> tuple:
+    X = [np.array(x0, dtype=float)]
+    U, Y, times = [], [], []
+    for k in range(len(y_t)):
+        t0 = time.perf_counter()
+        u = step(X[-1], y_t[k])
+        times.append(time.perf_counter() - t0)
+        U.append(np.asarray(u, dtype=float))
+        Y.append(np.asarray(plant.h(X[-1], u)).ravel())
+        X.append(plant.step(X[-1], u, W_RUN))
+    return np.array(X), np.array(U), np.array(Y), np.array(times)
+
+
+def mpc_step(ctrl: TrackingMPC, record: list | None = None):
+    """``ctrl.step`` returning only u; appends ``(status, iterations)`` to ``record``."""
+
+    def step(x: np.ndarray, yt: np.ndarray) -> np.ndarray:
+        res = ctrl.step(x, yt)
+        if record is not None:
+            record.append((int(res.status), res.iterations))
+        return res.u
+
+    return step
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=200, help="samples of the comparison run")
+    ap.add_argument("--growth-steps", type=int, default=80, help="samples per N_p")
+    ap.add_argument("--no-baseline-growth", action="store_true")
+    args = ap.parse_args()
+
+    design, plant = paper_design()
+    spec = design.spec
+    y_t = spec_schedule(spec, args.steps / 400)[: args.steps]
+    x0 = spec.scenario.x0
+
+    ctrl = TrackingMPC(design, plant, ControllerOptions())
+    ctrl.reset()
+    rec: list[tuple[int, int]] = []
+    Xm, Um, Ym, tm = closed_loop(mpc_step(ctrl, rec), plant, x0, y_t)
+    status = np.array([r[0] for r in rec])
+    iters = np.array([r[1] for r in rec])
+    base = OptiBaseline(design, plant)
+    Xo, Uo, Yo, to = closed_loop(base.step, plant, x0, y_t)
+    dx, dy, du = (float(np.abs(a - b).max()) for a, b in ((Xm, Xo), (Ym, Yo), (Um, Uo)))
+    med_m, med_o = float(np.median(tm)), float(np.median(to))
+    st = ctrl.timing_stats()
+    print(f"four-tank closed loop, {len(y_t)} samples, w = {W_RUN.tolist()}, N_p = {design.N}")
+    print(
+        f"  TrackingMPC (sqpmethod+qpOASES): median step {med_m * 1e3:.3f} ms "
+        f"(solver call {st['solve_median'] * 1e3:.3f} ms), p95 {np.percentile(tm, 95) * 1e3:.3f}"
+        f" ms, mean iterations {iters.mean():.2f}, not SOLVED {int((status != 0).sum())}"
+    )
+    print(
+        f"  Opti + IPOPT baseline:           median step {med_o * 1e3:.3f} ms, "
+        f"p95 {np.percentile(to, 95) * 1e3:.3f} ms, IPOPT failures {base.failures}"
+    )
+    print(f"  ratio of medians TrackingMPC / Opti+IPOPT = {med_m / med_o:.4f}")
+    print(f"  closed loops: max |dx| = {dx:.3e}, max |dy| = {dy:.3e}, max |du| = {du:.3e}")
+    agree = dx <= 1e-6
+    print(f"  agreement of the states to 1e-6: {'PASS' if agree else 'FAIL'}")
+
+    print("growth with N_p (padded tubes, same Y_t and rho), median step [ms]:")
+    print("  N_p   TrackingMPC(auto)  multiple-shooting  single-shooting  Opti+IPOPT")
+    y_g = y_t[: args.growth_steps]
+    for N in (4, 8, 16, 32):
+        dN = padded(design, N)
+        row = []
+        for shooting in ("auto", "multiple", "single"):
+            c = TrackingMPC(dN, plant, ControllerOptions(shooting=shooting))
+            rec_g: list[tuple[int, int]] = []
+            _, _, _, t_c = closed_loop(mpc_step(c, rec_g), plant, x0, y_g)
+            bad = sum(r[0] != 0 for r in rec_g)
+            row.append(f"{np.median(t_c) * 1e3:8.3f}" + (f" ({bad} not solved)" if bad else ""))
+        if args.no_baseline_growth:
+            row.append("       -")
+        else:
+            b = OptiBaseline(dN, plant)
+            _, _, _, t_b = closed_loop(b.step, plant, x0, y_g)
+            row.append(f"{np.median(t_b) * 1e3:8.3f}")
+        print(f"  {N:3d}   {row[0]:>16}  {row[1]:>17}  {row[2]:>15}  {row[3]:>10}")
+    return 0 if agree else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
