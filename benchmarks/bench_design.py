@@ -20,10 +20,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rnmpct_cli.lipschitz import _eval_chunks, domain_box, jacobian_blocks  # noqa: E402
-from rnmpct_cli.pipeline import design_all  # noqa: E402
-from rnmpct_cli.plant import build_plant  # noqa: E402
-from rnmpct_cli.spec import load_spec  # noqa: E402
+from rnmpct_cli.lipschitz import _eval_chunks, domain_box, jacobian_blocks
+from rnmpct_cli.pipeline import design_all
+from rnmpct_cli.plant import build_plant
+from rnmpct_cli.spec import load_spec
 
 
 def main(path: str) -> None:
@@ -38,8 +38,10 @@ def main(path: str) -> None:
     design_all(sampled_spec)
     t_sampled = time.perf_counter() - t0
     print(f"design all ({d.lipschitz.method} Lipschitz): {t_design:.1f} s")
-    print(f"design all (sampled Lipschitz, baseline):  {t_sampled:.1f} s  "
-          f"ratio {t_design / t_sampled:.2f}")
+    print(
+        f"design all (sampled Lipschitz, baseline):  {t_sampled:.1f} s  "
+        f"ratio {t_design / t_sampled:.2f}"
+    )
     print("log:", *log, sep="\n  ")
 
     # an independent 10^6-point sampled maximum (fresh seed) of every Jacobian entry
@@ -51,10 +53,12 @@ def main(path: str) -> None:
     table = np.hstack([d.lipschitz.L_x, d.lipschitz.L_v, d.lipschitz.L_w])
     nz = ~zero
     ratio = table[nz] / brute[nz]
-    print(f"Lipschitz / 10^6-point sampled max over {nz.sum()} nonzero entries: "
-          f"min {ratio.min():.5f}, max {ratio.max():.5f} "
-          f"({'OK' if ratio.min() >= 1 and ratio.max() <= 1.02 else 'OUT OF [1, 1.02]'}); "
-          f"structural zeros {int(zero.sum())} all exactly 0: {bool(np.all(table[zero] == 0))}")
+    print(
+        f"Lipschitz / 10^6-point sampled max over {nz.sum()} nonzero entries: "
+        f"min {ratio.min():.5f}, max {ratio.max():.5f} "
+        f"({'OK' if ratio.min() >= 1 and ratio.max() <= 1.02 else 'OUT OF [1, 1.02]'}); "
+        f"structural zeros {int(zero.sum())} all exactly 0: {bool(np.all(table[zero] == 0))}"
+    )
 
     n = spec.n
     rho = d.level.rho
@@ -62,11 +66,15 @@ def main(path: str) -> None:
     vol_xf = unit_ball * rho ** (n / 2) / math.sqrt(np.linalg.det(d.gain.P))
     vol_x = float(np.prod(spec.x_max - spec.x_min))
     print(f"rho = {rho:.5g}, rho_Omega = {d.level.rho_omega:.5g}")
-    print(f"vol(X_f) / vol(X) = {vol_xf / vol_x:.3e}  "
-          f"(semi-axes {np.sqrt(rho / np.linalg.eigvalsh(d.gain.P))})")
+    print(
+        f"vol(X_f) / vol(X) = {vol_xf / vol_x:.3e}  "
+        f"(semi-axes {np.sqrt(rho / np.linalg.eigvalsh(d.gain.P))})"
+    )
     sp = d.setpoints
-    print(f"area(Y_t) = {sp.area:.4g}, admissible steady-output region = "
-          f"{sp.admissible_area:.4g}: ratio {sp.area / sp.admissible_area:.3f}")
+    print(
+        f"area(Y_t) = {sp.area:.4g}, admissible steady-output region = "
+        f"{sp.admissible_area:.4g}: ratio {sp.area / sp.admissible_area:.3f}"
+    )
 
 
 if __name__ == "__main__":

@@ -772,7 +772,6 @@ class TrackingMPC:
         injected = k in self.fail_at or self._force > 0
         if self._force > 0:
             self._force -= 1
-        cold = self._plan is None
         if injected:
             sol = None
             reason, iters, dt, msg = SolveStatus.FALLBACK_SOLVER_FAILED, 0, 0.0, "injected failure"
