@@ -515,11 +515,24 @@ def simulate(
             )
         n_workers = workers if workers > 0 else (os.cpu_count() or 1)
         n_workers = min(n_workers, len(scen))
-        with out.status(
-            f"simulating {len(scen)} run(s) of {T} samples on "
-            f"{'dask ' + scheduler if scheduler else f'{n_workers} worker(s)'} ..."
-        ):
-            results = run_sweep(artifact, scen, workers=n_workers, scheduler=scheduler)
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+        where = f"dask {scheduler}" if scheduler else f"{n_workers} worker(s)"
+        with Progress(
+            "[progress.description]{task.description}",
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=out,
+        ) as bar:
+            task = bar.add_task(f"{T}-sample runs on {where}", total=len(scen))
+            results = run_sweep(
+                artifact,
+                scen,
+                workers=n_workers,
+                scheduler=scheduler,
+                progress=lambda k: bar.advance(task, k),
+            )
         write_results(output, results, file_sha256(artifact), _command())
         out.print(f"wrote {output} ({len(results)} run(s))")
         return _print_runs(d, results, plots)

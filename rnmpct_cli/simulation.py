@@ -29,7 +29,7 @@ import shlex
 import sys
 import tempfile
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -350,6 +350,7 @@ def run_sweep(
     scenarios: Sequence[Scenario],
     workers: int,
     scheduler: Any = None,
+    progress: Callable[[int], None] | None = None,
 ) -> list[RunResult]:
     """Run ``scenarios`` and return their results in scenario order.
 
@@ -361,6 +362,7 @@ def run_sweep(
     scenarios : the runs.
     workers : number of local worker processes (``workers <= 1``: run in this process).
         With ``scheduler``, only the chunking (``2 × workers`` tasks) depends on it.
+    progress : called with the number of runs finished, as chunks complete.
     scheduler : a dask.distributed scheduler address (e.g. ``"tcp://127.0.0.1:8786"``) or
         a ``dask.distributed.Client``; then the tasks run on that cluster (dask is
         imported only here, an optional dependency).
@@ -381,23 +383,35 @@ def run_sweep(
     scenarios = list(scenarios)
     if not scenarios:
         return []
-    chunks = _chunks(scenarios, max(1, workers))
+    chunks = _chunks(scenarios, max(1, workers), per_worker=8)
+    tick = progress if progress is not None else (lambda _k: None)
     if scheduler is not None:
-        out = _run_dask(ref, chunks, scheduler)
+        out = _run_dask(ref, chunks, scheduler, tick)
     elif workers <= 1:
-        out = [pair for ch in chunks for pair in _run_chunk(ref, ch)]
+        out = []
+        for ch in chunks:
+            out += _run_chunk(ref, ch)
+            tick(len(ch))
     else:
         ctx = mp.get_context("spawn")
         with cf.ProcessPoolExecutor(
             max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(ref,)
         ) as ex:
-            futs = [ex.submit(_run_chunk, ref, ch) for ch in chunks]
-            out = [pair for f in futs for pair in f.result()]
+            futs = {ex.submit(_run_chunk, ref, ch): len(ch) for ch in chunks}
+            out = []
+            for f in cf.as_completed(futs):
+                out += f.result()
+                tick(futs[f])
     out.sort(key=lambda t: t[0])
     return [res for _, res in out]
 
 
-def _run_dask(ref: Any, chunks: list[list[tuple[int, Scenario]]], scheduler: Any) -> list:
+def _run_dask(
+    ref: Any,
+    chunks: list[list[tuple[int, Scenario]]],
+    scheduler: Any,
+    tick: Callable[[int], None],
+) -> list:
     try:
         from dask.distributed import Client
     except ImportError as exc:  # pragma: no cover - depends on the environment
@@ -409,7 +423,11 @@ def _run_dask(ref: Any, chunks: list[list[tuple[int, Scenario]]], scheduler: Any
     try:
         dref = client.scatter(ref, broadcast=True) if isinstance(ref, Design) else ref
         futs = [client.submit(_run_chunk, dref, ch, pure=False) for ch in chunks]
-        return [pair for f in futs for pair in f.result()]
+        out = []
+        for f, ch in zip(futs, chunks, strict=True):
+            out += f.result()
+            tick(len(ch))
+        return out
     finally:
         if own:
             client.close()
