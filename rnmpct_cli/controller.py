@@ -107,6 +107,9 @@ class ControllerOptions:
     rescue_with_ipopt : when the SQP solve fails, retry once with IPOPT from the same guess
         (IPOPT backtracks on evaluation errors such as a NaN at a trial point) before
         falling back on the shifted plan or declaring :attr:`SolveStatus.INFEASIBLE_START`.
+        A cold start (no previous plan) goes to IPOPT directly.
+    rescue_max_iter : iteration limit of that IPOPT (a state outside the feasible region
+        costs this many iterations per sample until it enters it).
     convexify : ``convexify_strategy`` of ``sqpmethod``: ``"none"`` (default),
         ``"regularize"``, ``"eigen-clip"`` or ``"eigen-reflect"``.
     """
@@ -120,6 +123,7 @@ class ControllerOptions:
     violation_tol: float = 1e-6
     shift_warm_start: bool = True
     rescue_with_ipopt: bool = True
+    rescue_max_iter: int = 40
     convexify: str = "none"
 
 
@@ -477,7 +481,7 @@ class TrackingMPC:
                     "print_level": 0,
                     "sb": "yes",
                     "tol": o.tol,
-                    "max_iter": max(o.max_iter, 100),
+                    "max_iter": o.rescue_max_iter,
                 },
             }
             return ca.nlpsol("rnmpct_ipopt", "ipopt", self._nlp, opts)
@@ -638,6 +642,12 @@ class TrackingMPC:
 
     # ------------------------------------------------------------------ warm starts
 
+    def _ipopt(self) -> ca.Function:
+        """The wrapped IPOPT solver (built on first use)."""
+        if self._fun_ipopt is None:
+            self._fun_ipopt = self._wrap(self._make_solver("ipopt"))
+        return self._fun_ipopt
+
     def _pack(self, v: np.ndarray, xh: np.ndarray, p: _Plan) -> np.ndarray:
         z = np.zeros(self.nz)
         z[self._iv] = v.reshape(-1)
@@ -777,7 +787,14 @@ class TrackingMPC:
             reason, iters, dt, msg = SolveStatus.FALLBACK_SOLVER_FAILED, 0, 0.0, "injected failure"
         else:
             z0, lx0, lg0 = self._guess(x)
-            sol = self._call(self._fun, z0, lx0, lg0, x, y_t)
+            rescue = self.options.rescue_with_ipopt and self.options.solver != "ipopt"
+            if self._plan is None and rescue:
+                # a cold start: IPOPT copes with the poor initial guess far better than the
+                # SQP with an indefinite Hessian; the SQP takes over from the first plan
+                sol = self._call(self._ipopt(), z0, lx0, lg0, x, y_t)
+                rescue = False
+            else:
+                sol = self._call(self._fun, z0, lx0, lg0, x, y_t)
             iters, dt, msg = sol.iterations, sol.seconds, sol.message
             reason = (
                 SolveStatus.FALLBACK_CONSTRAINT_VIOLATION
@@ -786,7 +803,6 @@ class TrackingMPC:
             )
             if sol.success and not sol.ok:
                 msg = f"{msg}; returned point violates a constraint by {sol.violation:.3g}"
-            rescue = self.options.rescue_with_ipopt and self.options.solver != "ipopt"
             if sol.message.startswith("solver error") and self.options.solver == "sqpmethod":
                 # an evaluation error (e.g. NaN at a trial point) may leave the SQP memory
                 # in a bad state: give it a fresh instance (deterministic) for the next solve
@@ -794,9 +810,7 @@ class TrackingMPC:
                 self._fun = self._wrap(self.solver)
                 self._called.discard(self._fun.name())
             if not sol.ok and rescue:  # IPOPT backtracks on evaluation errors; SQP does not
-                if self._fun_ipopt is None:
-                    self._fun_ipopt = self._wrap(self._make_solver("ipopt"))
-                sol2 = self._call(self._fun_ipopt, z0, np.zeros(self.nz), np.zeros(self.ng), x, y_t)
+                sol2 = self._call(self._ipopt(), z0, np.zeros(self.nz), np.zeros(self.ng), x, y_t)
                 iters += sol2.iterations
                 dt += sol2.seconds
                 msg = f"{msg}; ipopt rescue: {sol2.message}"
