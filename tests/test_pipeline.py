@@ -36,7 +36,7 @@ def test_pendulum_designs_and_verifies(pendulum) -> None:
 
 
 def test_pendulum_steady_state_by_hand(pendulum) -> None:
-    spec, plant, design, _ = pendulum
+    _, plant, design, _ = pendulum
     ys = np.linspace(-1.2, 1.2, 7)[:, None]
     ss = steady_state(plant, ys)
     np.testing.assert_allclose(ss.x[:, 0], ys[:, 0])
