@@ -70,7 +70,14 @@ def halfspace_vertices(A: np.ndarray, b: np.ndarray, interior: np.ndarray) -> np
     hs = HalfspaceIntersection(np.hstack([A, -b[:, None]]), interior)
     V = hs.intersections
     hull = ConvexHull(V)
-    return V[hull.vertices]
+    V = V[hull.vertices]
+    # nearly parallel faces can give two vertices a rounding error apart: keep one
+    scale = max(1.0, float(np.abs(V).max()))
+    keep = [0]
+    for i in range(1, len(V)):
+        if np.min(np.linalg.norm(V[keep] - V[i], axis=1)) > 1e-9 * scale:
+            keep.append(i)
+    return V[keep]
 
 
 def chebyshev_center(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:

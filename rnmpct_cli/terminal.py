@@ -128,7 +128,8 @@ def solve_gain_lmi(
     if max(c_res.max(), d_res.max()) > 1e-7:
         raise DesignError(
             f"terminal LMI for zeta={zeta:g}: the solver's point violates the LMIs by "
-            f"{max(c_res.max(), d_res.max()):.2g} ({status}); try a larger zeta"
+            f"{max(c_res.max(), d_res.max()):.2g} ({status}): "
+            "numerically inaccurate, not proven infeasible; try another zeta"
         )
     K = Kt * Du[:, None] / Dx[None, :]
     P = np.linalg.inv(Wt) / np.outer(Dx, Dx)

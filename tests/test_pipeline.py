@@ -65,3 +65,17 @@ def test_pendulum_closed_loop(pendulum) -> None:
         np.testing.assert_allclose(
             run.x[i + 1], plant.step(run.x[i], run.u[i], run.w[i]), atol=1e-12
         )
+
+
+def test_cstr_designs_and_verifies() -> None:
+    """An open-loop unstable exothermic CSTR with an uncertain pre-exponential factor."""
+    spec = load_spec(CONFIGS / "cstr.yaml")
+    plant = build_plant(spec)
+    design, log = design_all(spec)
+    assert log[-1].endswith("all checks pass")
+    assert [c.name for c in verify_design(design, plant) if not c.passed] == []
+    # the steady state of the closed form is a fixed point of the discrete map
+    V = design.setpoints.polytope.vertices
+    ss = steady_state(plant, V)
+    assert ss.ok.all()
+    np.testing.assert_allclose(plant.step_many(ss.x, ss.u, np.zeros((len(V), 1))), ss.x, atol=1e-10)
