@@ -90,7 +90,7 @@ steady_state:
     D: Ds
 
 design:
-  lipschitz: {method: sampled, grid: 4, random: 200000, seed: 0, margin: 0.01, local_starts: 3}
+  lipschitz: {method: certified, grid: 4, random: 200000, seed: 0, margin: 0.01, local_starts: 3}
   terminal: {zeta: [0.14, 0.16, 0.12], lmi_grid: 9, check_grid: 31, lmi_slack: 0.1}
   setpoints:
     region: {min: [342.5, 0.36], max: [357.5, 0.64]}
