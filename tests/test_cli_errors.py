@@ -184,6 +184,38 @@ def test_verify_with_missing_spec_file(partial: tuple[Path, Path], tmp_path: Pat
     assert_user_error(res, "nope.yaml")
 
 
+def test_simulate_refuses_an_incomplete_artifact(
+    partial: tuple[Path, Path], tmp_path: Path
+) -> None:
+    _, art = partial
+    res = run("simulate", art, "-o", "res.h5", cwd=tmp_path)
+    assert_user_error(res, "lipschitz", "rnmpct design lipschitz")
+    assert _listing(tmp_path) == []
+
+
+def test_simulate_refuses_a_foreign_spec_and_a_stale_schema(tmp_path: Path) -> None:
+    ref = ROOT / "artifacts" / "four_tank.h5"
+    other = tmp_path / "other.yaml"
+    other.write_text(FOUR_TANK.read_text(encoding="utf-8") + "# edited\n", encoding="utf-8")
+    res = run("simulate", ref, "--spec", other, "-o", "res.h5", cwd=tmp_path)
+    assert_user_error(res, "other.yaml", "sha256")
+    stale = tmp_path / "stale.h5"
+    stale.write_bytes(ref.read_bytes())
+    with h5py.File(stale, "a") as h:
+        h.attrs["schema_version"] = 99
+    res = run("simulate", stale, "-o", "res.h5", cwd=tmp_path)
+    assert_user_error(res, "schema version 99")
+    assert sorted(_listing(tmp_path)) == ["other.yaml", "stale.h5"]
+
+
+def test_simulate_rejects_a_perturbation_beyond_its_bound(tmp_path: Path) -> None:
+    res = run(
+        "simulate", ROOT / "artifacts" / "four_tank.h5", "--w", "0.01,0", "-o", "r.h5", cwd=tmp_path
+    )
+    assert_user_error(res, "--w", "exceeds its bound")
+    assert _listing(tmp_path) == []
+
+
 # --------------------------------------------------------------------------------------
 # help
 # --------------------------------------------------------------------------------------
