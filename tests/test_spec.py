@@ -216,9 +216,6 @@ class Case:
     fragment: str  # a piece of the message saying what was expected
     cli: tuple[str, ...] = ()  # design steps to also run through the CLI
     edit_text: Callable[[str], str] | None = None
-    load_bug: str | None = None  # reason: load_spec does not raise the right SpecError
-    load_raises: tuple[type[BaseException], ...] | None = None
-    cli_bug: str | None = None  # reason: the CLI does not exit 2 with one clean line
 
     def text(self) -> str:
         d = _base()
@@ -648,13 +645,7 @@ assert len({c.id for c in CASES}) == len(CASES)
 
 
 def _load_params() -> list[Any]:
-    out = []
-    for c in CASES:
-        marks = []
-        if c.load_bug:
-            marks.append(pytest.mark.xfail(strict=True, raises=c.load_raises, reason=c.load_bug))
-        out.append(pytest.param(c, id=c.id, marks=marks))
-    return out
+    return [pytest.param(c, id=c.id) for c in CASES]
 
 
 @pytest.mark.parametrize("case", _load_params())
@@ -691,8 +682,7 @@ def _cli_params() -> list[Any]:
     out = []
     for c in CASES:
         for step in c.cli:
-            marks = [pytest.mark.xfail(strict=True, reason=c.cli_bug)] if c.cli_bug else []
-            out.append(pytest.param(c, step, id=f"{step}-{c.id}", marks=marks))
+            out.append(pytest.param(c, step, id=f"{step}-{c.id}"))
     return out
 
 
