@@ -30,9 +30,12 @@ Notation (paper section 3, DESIGN.md "Terminal ingredients", "Feasible setpoints
 
 2. Terminal conditions for all ``y ∈ Y_t`` and ``x ∈ Ω(y)`` (:func:`certify_design`)
    *Linear part* (:func:`certify_linear`): interval matrices ``[M](Y_b)``, ``[S](Y_b)`` over
-   y-boxes, ``‖M‖₂ ≤ ‖M_c‖₂ + ‖ |ΔM| ‖₂`` and ``λ_min(S) ≥ λ_min(S_c) − ‖ |ΔS| ‖₂`` (Weyl;
-   ``|E| ≤ ΔM`` entrywise ⇒ ``‖E‖₂ ≤ ‖ΔM‖₂``). ``λ̄ = max_b (‖M_c‖ + ‖ΔM‖)²`` bounds
-   ``‖P^{1/2}A_K P^{-1/2}‖₂²``, ``μ = min_b`` bounds ``λ_min(S)`` on Y_t.
+   y-boxes (natural ∩ mean-value ∩ second-order Taylor enclosures of the SX entries),
+   ``‖M‖₂ ≤ ‖M_c‖₂ + ‖ |ΔM| ‖₂`` and ``λ_min(S) ≥ λ_min(S_c) − ‖ |ΔS| ‖₂`` (Weyl;
+   ``|E| ≤ ΔM`` entrywise ⇒ ``‖E‖₂ ≤ ‖ΔM‖₂``), and the sharper corner bound
+   ``max_{corners t} ‖M(y_c) + Σ_k t_k r_k ∂_kM(y_c)‖₂ + remainder`` (convex in t; concave
+   ``λ_min`` for S). ``λ̄ = max_b`` bounds ``‖P^{1/2}A_K P^{-1/2}‖₂²``, ``μ = min_b`` bounds
+   ``λ_min(S)`` on Y_t; boxes are bisected until both are within ``tol`` of the samples.
 
    *Remainder* (:func:`certify_remainder`): ``e_i(δ) = ∫₀¹(1−t) δᵀ ∇²φ_i(tδ) δ dt`` (Taylor
    with integral remainder; ``tδ ∈ Ω`` for ``δ ∈ Ω``), so ``|e_i| ≤ ½ |δ|ᵀ H̄_i |δ|`` with
@@ -56,20 +59,32 @@ Notation (paper section 3, DESIGN.md "Terminal ingredients", "Feasible setpoints
      ``√λ̄ η s + ¼ η² s² ≤ μ`` at ``s = √ρ_Ω`` (the left side increases with s).
 
    *Directional refinement* (:func:`certify_terminal`): the triangle inequality above
-   ignores that ``e`` is nearly orthogonal to ``A_Kδ`` where ``‖A_Kδ‖_P`` is largest, and on
+   ignores that ``e`` is nearly orthogonal to ``A_Kδ`` where ``‖A_Kδ‖_P`` is largest; on
    the reference four-tank design it cannot hold at any ρ even with exact constants (the
-   linear part alone already needs ρ ≥ 0.75 ρ_design, and ``½ η_true ρ_Ω`` exceeds the
-   room left). With ``δ = s G ξ`` (``G = P^{-1/2}``, ``‖ξ‖ ≤ 1``) and
-   ``ê = P^{1/2} e / s``: ``V_f(φ)/s² = ‖Mξ‖² + X + ‖ê‖²`` with ``X = 2(Mξ)ᵀê`` and
-   ``(V_f(φ) − V_f(δ) + δᵀQδ)/s² = −ξᵀSξ + X + ‖ê‖²``. A branch and bound over boxes in
-   ``(y, ξ)`` encloses ``ê`` (mean-value form), ``X`` (mean-value form with an interval
-   gradient) and bounds ``‖Mξ‖² ≤ λ̄_b ‖ξ‖²`` (ball) or by a centred box form, ``ξᵀSξ ≥
-   μ_b ‖ξ‖²`` or a centred box form. Invariance needs ``max ≤ ρ/ρ_Ω``; the decrease needs
-   a negative bound on the shell ``r₀ ≤ ‖ξ‖ ≤ 1``, while the inner ball ``‖δ‖_P ≤ r₀ s`` is
-   covered by the analytic decrease certificate with ``η`` recomputed for radius ``r₀ s``.
+   linear part alone already needs ρ ≥ 0.75 ρ_design because c does not shrink with ρ, and
+   ``½ η_true ρ_Ω`` exceeds the room left at ρ_design). With ``δ = sGξ``
+   (``G = P^{-1/2}``, ``‖ξ‖ ≤ 1``), ``v = P^{1/2}φ/s = Mξ + ê``, ``ê = P^{1/2}e/s`` and
+   ``h = ‖v‖² − ‖Mξ‖² = 2(Mξ)ᵀê + ‖ê‖²``:
+   ``V_f(φ) = s²‖v‖²`` and ``(V_f(φ) − V_f(δ) + δᵀQδ)/s² = −ξᵀSξ + h``. A branch and bound
+   over boxes ``Y_b × Ξ_b`` bounds ``‖Mξ‖² ≤ λ̄_b ‖ξ‖²`` (first-order expansion of M in y
+   checked at the corners of the y-box, plus its remainder), ``h`` by the smaller of a
+   vertex form (max over the box's vertices + ``½ Σ r_a² sup(−∂²_aa h)⁺``, the error of
+   multilinear interpolation) and a second-order Taylor form, where every second
+   derivative of ``ê`` is enclosed without cancellation (``∂²_ξ ê = s P^{1/2}G∇²φG``;
+   the y-derivatives from the third and fourth derivatives of F along ``[I; K]`` and
+   ``ê(y, 0) = 0``, ``∇_ξ ê(y, 0) = 0``), and ``ξᵀSξ ≥ μ_b ‖ξ‖²`` (or a centred form, or a
+   cone-wise relative form). Invariance needs ``max ‖v‖² ≤ ρ/ρ_Ω``; the decrease needs a
+   negative bound on the shell ``r₀ ≤ ‖ξ‖ ≤ 1`` while the inner ball ``‖δ‖_P ≤ r₀ s`` is
+   covered by the analytic decrease certificate with the remainder bound recomputed for
+   radius ``r₀ s``. Box centres inside Y_t × ball are checked too: a violation there
+   refutes the condition.
 
 3. :func:`certified_level`: the largest ρ (scan and bisection) at which Ass. 5.2, 5.3, 5.5
-   and (lyap_ineq) are all certified; ``0.0`` if none.
+   and (lyap_ineq) are all certified; ``0.0`` if none. :func:`certify_design` bundles
+   everything in a :class:`TerminalCertificate`.
+
+Premise: the closed form is an exact equilibrium, ``f(x_s, u_s, 0) = x_s`` (DESIGN.md,
+"Prestabilising law"); ``φ(0) = 0`` is used by the remainder bounds.
 
 Floating point
 --------------
@@ -86,7 +101,8 @@ import itertools
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field, fields
 
 import casadi as ca
 import numpy as np
@@ -99,6 +115,7 @@ from .setpoints import Polytope
 from .terminal import omega_inflation, support_widths
 
 __all__ = [
+    "NO_CLOSED_FORM",
     "AdmissibilityCertificate",
     "ConditionResult",
     "DirectionalCertificate",
@@ -113,6 +130,7 @@ __all__ = [
     "certify_terminal",
     "decrease_margin",
     "invariance_margin",
+    "remainder_bound",
     "remainder_eta",
     "steady_state_expressions",
 ]
@@ -127,8 +145,6 @@ _LINALG_SAFETY = 1e-10  # relative widening of LAPACK results (backward error �
 _REL_SAFETY = 1e-9  # relative slack every certified inequality must keep
 _MAX_BATCH = 8192  # boxes split per iteration
 NO_CLOSED_FORM = "not certified: no closed-form steady state"
-_DEBUG = False
-_LAST_POOL: list = []
 
 
 # ==========================================================================================
@@ -373,9 +389,6 @@ class _MeanValue:
             mhi = np.where(usable[:, None], _up(chi + w), _INF)
             glo, ghi = _clean(np.maximum(glo, mlo), np.minimum(ghi, mhi))
         return glo, ghi, jlo, jhi
-
-
-_NONSMOOTH_LIPSCHITZ = (ca.OP_FABS, ca.OP_FMIN, ca.OP_FMAX)
 
 
 def _kink_arguments(expr: ca.SX) -> list[ca.SX]:
@@ -1205,6 +1218,42 @@ def certify_remainder(
     return RemainderBound(s=float(s), eta=eta, h=h, H_bar=Hb, n_boxes=count)
 
 
+def remainder_bound(
+    design: Design,
+    plant: Plant,
+    *,
+    s: float | None = None,
+    linear: LinearCertificate | None = None,
+    subdivisions: int = 2,
+) -> RemainderBound | None:
+    """Item 2, remainder, for a design: ``η`` for ``y ∈ Y_t`` and ``‖δ‖_P ≤ s``.
+
+    Parameters
+    ----------
+    s : float, optional
+        Radius; ``√ρ_Ω`` of the design's level by default.
+    linear : LinearCertificate, optional
+        Its y-boxes (covering Y_t) are used; computed if absent.
+
+    Returns
+    -------
+    RemainderBound or None
+        ``None`` without a closed-form steady state.
+    """
+    if plant.closed_form is None:
+        return None
+    fns = _TerminalFunctions(plant, design.gain.K, design.gain.P, design.spec.Q)
+    if linear is None:
+        linear = certify_linear(design, plant, functions=fns)
+    assert linear is not None
+    if s is None:
+        s = math.sqrt((math.sqrt(design.level.rho) + _inflation(design)) ** 2)
+    sig_x, sig_u = support_widths(design.gain.K, design.gain.P)
+    return certify_remainder(
+        fns, linear.box_lo, linear.box_hi, s, sig_x, sig_u, subdivisions=subdivisions
+    )
+
+
 def invariance_margin(lambda_bar: float, eta: float, rho: float, rho_omega: float) -> float:
     """Analytic Ass. 5.5 margin ``√ρ − (√λ̄ √ρ_Ω + ½ η ρ_Ω)`` (≥ 0 certifies ``f(Ω) ⊆ X_f``).
 
@@ -1289,9 +1338,10 @@ class DirectionalCertificate:
     converged: bool
     seconds: float
     method: str = (
-        "branch and bound over (y, ξ) boxes, δ = s P^{-1/2} ξ: mean-value enclosures of "
-        "ê = P^{1/2} e/s and of X = 2(Mξ)ᵀê, ‖Mξ‖² ≤ λ̄_b ‖ξ‖² or a centred form, "
-        "ξᵀSξ ≥ μ_b ‖ξ‖² or a centred form; inner ball by the analytic certificate"
+        "branch and bound over (y, ξ) boxes, δ = s P^{-1/2} ξ: ‖Mξ‖² ≤ λ̄_b‖ξ‖² (corner "
+        "bound), h = ‖v‖² − ‖Mξ‖² by vertex + diagonal-curvature and second-order Taylor "
+        "forms with cancellation-free second derivatives of ê = P^{1/2}e/s; ξᵀSξ ≥ μ_b‖ξ‖² "
+        "or a centred form; inner ball ‖δ‖_P ≤ r₀√ρ_Ω by the analytic decrease certificate"
     )
 
 
@@ -1388,7 +1438,9 @@ def _region(
     return _dn(wlo + dlo - pad), _up(whi + dhi + pad)
 
 
-def _tri_to_full(fns: _TerminalFunctions, tlo: FloatArray, thi: FloatArray) -> tuple[FloatArray, FloatArray]:
+def _tri_to_full(
+    fns: _TerminalFunctions, tlo: FloatArray, thi: FloatArray
+) -> tuple[FloatArray, FloatArray]:
     """Upper-triangle entries ``[..., t, rest]`` -> symmetric ``[..., j, c, d, rest]``."""
     n = fns.n
     lead = tlo.shape[0]
@@ -1402,12 +1454,7 @@ def _tri_to_full(fns: _TerminalFunctions, tlo: FloatArray, thi: FloatArray) -> t
 
 
 def _cone_derivatives(
-    fns: _TerminalFunctions,
-    ylo: FloatArray,
-    yhi: FloatArray,
-    zlo: FloatArray,
-    zhi: FloatArray,
-    s: float,
+    fns: _TerminalFunctions, ylo: FloatArray, yhi: FloatArray, s: float
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """y-derivatives of ``∇²_δ φ_j`` at ``(x_s(y) + θ, u_s(y) + Kθ)`` for the items.
 
@@ -1425,9 +1472,7 @@ def _cone_derivatives(
     D2lo, D2hi : numpy.ndarray
         Shape (N, n, n, n, p, p).
     """
-    n, m, p = fns.n, fns.m, fns.p
-    nm = n + m
-    del zlo, zhi  # the region is the bounding box of Ω: one per y-box
+    p = fns.p
 
     def compute(uk: FloatArray) -> tuple[FloatArray, ...]:
         return _cone_derivatives_rows(fns, uk[:, :p], uk[:, p:], s)
@@ -1442,7 +1487,7 @@ def _cone_derivatives_rows(
     fns: _TerminalFunctions, uylo: FloatArray, uyhi: FloatArray, s: float
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """:func:`_cone_derivatives` for distinct y-boxes (U, p)."""
-    n, m, p = fns.n, fns.m, fns.p
+    n, m = fns.n, fns.m
     nm = n + m
     U = uylo.shape[0]
     wlo, whi, wjlo, wjhi = fns.xu.enclose(uylo, uyhi)  # (U, nm), (U, nm, p)
@@ -1467,15 +1512,59 @@ def _cone_derivatives_rows(
     blo, bhi = _imul(d2lo[..., None], d2hi[..., None], wjlo[:, None, None], wjhi[:, None, None])
     blo, bhi = _isum(blo, bhi, axis=3)  # (U, T, m, l)
     clo, chi = _imul(
-        blo[:, :, :, None, :], bhi[:, :, :, None, :], wjlo[:, None, :, :, None], wjhi[:, None, :, :, None]
+        blo[:, :, :, None, :],
+        bhi[:, :, :, None, :],
+        wjlo[:, None, :, :, None],
+        wjhi[:, None, :, :, None],
     )
     clo, chi = _isum(clo, chi, axis=2)  # (U, T, k, l)
-    elo, ehi = _imul(d1lo[:, :, :, None, None], d1hi[:, :, :, None, None], -w2[:, None], w2[:, None])
+    elo, ehi = _imul(
+        d1lo[:, :, :, None, None], d1hi[:, :, :, None, None], -w2[:, None], w2[:, None]
+    )
     elo, ehi = _isum(elo, ehi, axis=2)
     D2tlo, D2thi = _clean(_dn(clo + elo), _up(chi + ehi))
     Dlo, Dhi = _tri_to_full(fns, Dtlo, Dthi)
     D2lo, D2hi = _tri_to_full(fns, D2tlo, D2thi)
     return Dlo, Dhi, D2lo, D2hi
+
+
+def _cone_beta(
+    fns: _TerminalFunctions,
+    ylo: FloatArray,
+    yhi: FloatArray,
+    zlo: FloatArray,
+    zhi: FloatArray,
+    s: float,
+) -> FloatArray:
+    """``β`` (N,) with ``‖ê(y, ξ)‖ ≤ ½ β ‖ξ‖²`` for ``y ∈ Y_b`` and ξ in the cone
+    ``{tξ' : t ∈ [0, 1], ξ' ∈ Ξ_b}``.
+
+    ``ê(y, 0) = 0`` and ``∇_ξ ê(y, 0) = 0``, so ``ê_i(ξ) = ½ ξᵀ ∂²_ξ ê_i(θ) ξ`` with θ on
+    ``[0, ξ]``: ``|ê_i| ≤ ½ λ_max(|A_i|) ‖ξ‖²`` with ``|A_i| ≥ |∂²_ξ ê_i|`` entrywise over the
+    region of the cone (``∂²_ξ ê = s P^{1/2}[G ∇²φ_j G]_j``); ``β = ‖(λ_max(|A_i|))_i‖``.
+    """
+    n, p = fns.n, fns.p
+    N = ylo.shape[0]
+    uy, inv = np.unique(np.hstack([ylo, yhi]), axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    wlo, whi, _, _ = fns.xu.enclose(uy[:, :p], uy[:, p:])
+    qlo, qhi = _quantize_out(np.minimum(zlo, 0.0), np.maximum(zhi, 0.0), 0.125)
+    rlo, rhi = _region(fns, wlo[inv], whi[inv], qlo, qhi, s)
+    hlo, hhi = _cached_eval(fns, fns.hess, b"h" + np.array([s]).tobytes(), rlo, rhi)
+    hlo = hlo.reshape(N, n, n, n)
+    hhi = hhi.reshape(N, n, n, n)
+    glo, ghi = _cmatmul(fns.G, hlo, hhi)
+    glo, ghi = _cmatmul(fns.G, glo.transpose(0, 1, 3, 2), ghi.transpose(0, 1, 3, 2))
+    xlo, xhi = _cmatmul(s * fns.H, glo.reshape(N, n, n * n), ghi.reshape(N, n, n * n))
+    Am = (_mag(xlo, xhi) * (1 + 1e-12)).reshape(N, n, n, n)
+    Am = 0.5 * (Am + Am.transpose(0, 1, 3, 2))
+    finite = np.isfinite(Am).all(axis=(1, 2, 3))
+    A0 = np.where(finite[:, None, None, None], Am, 0.0)
+    lm = np.linalg.eigvalsh(A0.reshape(-1, n, n))[:, -1].reshape(N, n)
+    fro = np.sqrt(np.sum(A0 * A0, axis=(2, 3)))
+    lm = _up(np.maximum(lm, 0.0) + _LINALG_SAFETY * fro)
+    beta = _up(np.sqrt(_sum_up(_up(lm * lm), axis=1)))
+    return np.where(finite, beta, _INF)
 
 
 def _ehat_second_derivatives(
@@ -1507,7 +1596,7 @@ def _ehat_second_derivatives(
     uy, inv = np.unique(np.hstack([ylo, yhi]), axis=0, return_inverse=True)
     inv = inv.reshape(-1)
     wlo, whi, _, _ = fns.xu.enclose(uy[:, :p], uy[:, p:])
-    qlo, qhi = _quantize_out(zlo, zhi, 0.25)
+    qlo, qhi = _quantize_out(zlo, zhi, 0.125)
     rlo, rhi = _region(fns, wlo[inv], whi[inv], qlo, qhi, s)
     hlo, hhi = _cached_eval(fns, fns.hess, b"h" + np.array([s]).tobytes(), rlo, rhi)
     hlo = hlo.reshape(N, n, n, n)  # symmetric Hessians: the vec order does not matter
@@ -1518,7 +1607,7 @@ def _ehat_second_derivatives(
     xlo, xhi = _cmatmul(sH, glo.reshape(N, n, n * n), ghi.reshape(N, n, n * n))
     out[:, :, p:, p:] = (_mag(xlo, xhi) * (1 + 1e-12)).reshape(N, n, n, n)
     # mixed and yy blocks from the y-derivatives of ∇²φ on the cone
-    Dlo, Dhi, D2lo, D2hi = _cone_derivatives(fns, ylo, yhi, zlo, zhi, s)
+    Dlo, Dhi, D2lo, D2hi = _cone_derivatives(fns, ylo, yhi, s)
     vlo, vhi = _imatvec(fns.G[None], fns.G[None], zlo, zhi)  # v = Gξ
     dlo, dhi = s * vlo, s * vhi  # δ = s v (s > 0)
     dlo, dhi = _dn(np.minimum(dlo, dhi)), _up(np.maximum(dlo, dhi))
@@ -1533,7 +1622,9 @@ def _ehat_second_derivatives(
     out[:, :, p:, :p] = mix
     out[:, :, :p, p:] = mix.transpose(0, 1, 3, 2)
     # ½ s Σ_j H_ij vᵀ D2_kl,j v  -> (N, i, k, l)
-    e_lo, e_hi = _imul(D2lo, D2hi, vlo[:, None, None, :, None, None], vhi[:, None, None, :, None, None])
+    e_lo, e_hi = _imul(
+        D2lo, D2hi, vlo[:, None, None, :, None, None], vhi[:, None, None, :, None, None]
+    )
     e_lo, e_hi = _isum(e_lo, e_hi, axis=3)  # (N, j, c, k, l)
     f_lo, f_hi = _imul(e_lo, e_hi, vlo[:, None, :, None, None], vhi[:, None, :, None, None])
     f_lo, f_hi = _isum(f_lo, f_hi, axis=2)  # (N, j, k, l)
@@ -1571,8 +1662,8 @@ def _point_values(
     sG = s * fns.G
     sKG = s * (fns.K @ fns.G)
     Hs = fns.H / s
-    for a in range(0, P, chunk):
-        b = min(a + chunk, P)
+
+    def run(a: int, b: int) -> None:
         z = pts[a:b, p:]
         ii = inv[a:b]
         dxlo, dxhi = _cmatvec_point(sG, z)
@@ -1589,8 +1680,11 @@ def _point_values(
         fhi = np.where(bad[:, None], _INF, res.hi)
         philo, phihi = _clean(_dn(flo - whi[ii, :n]), _up(fhi - wlo[ii, :n]))
         # [v] = (H/s)[φ]: midpoint-radius form, H/s rounded (relative 1e-12)
-        pc = 0.5 * (philo + phihi)
-        pr = _up(np.maximum(pc - philo, phihi - pc))
+        with np.errstate(invalid="ignore"):
+            pc = 0.5 * (philo + phihi)
+            pr = _up(np.maximum(pc - philo, phihi - pc))
+        pc = np.where(np.isfinite(pc), pc, 0.0)
+        pr = np.where(np.isnan(pr), _INF, pr)
         vc = pc @ Hs.T
         vr = pr @ np.abs(Hs).T + (np.abs(pc) @ np.abs(Hs).T) * (1e-12 + 2.0 * (n + 2) * _U)
         vr = _up(vr * (1 + 4 * (n + 2) * _U)) + 1e-300
@@ -1601,6 +1695,16 @@ def _point_values(
         mxlo, mxhi = _imatvec_point(Mlo, Mhi, z)
         c_out[a:b] = c
         h_out[a:b] = _up(c - _sqnorm_dn(mxlo, mxhi))
+
+    step = max(1, min(chunk, -(-P // _THREADS)))
+    spans = [(a, min(a + step, P)) for a in range(0, P, step)]
+    if len(spans) > 1 and _THREADS > 1:
+        with ThreadPoolExecutor(max_workers=_THREADS) as ex:
+            for f in [ex.submit(run, a, b) for a, b in spans]:
+                f.result()
+    else:
+        for a, b in spans:
+            run(a, b)
     return np.where(np.isnan(c_out), _INF, c_out), np.where(np.isnan(h_out), _INF, h_out)
 
 
@@ -1689,6 +1793,7 @@ def _box_bounds(
     n, p = fns.n, fns.p
     N = ylo.shape[0]
     d = p + n
+
     def compute(uk: FloatArray) -> tuple[FloatArray, ...]:
         dat = fns.matrices(uk[:, :p], uk[:, p:])
         return (dat.Mlo, dat.Mhi, dat.Slo, dat.Shi, dat.dMlo, dat.dMhi, dat.d2M, dat.lam, dat.mu)
@@ -1708,6 +1813,7 @@ def _box_bounds(
     echi = np.where(bad[:, None], _INF, res.hi[:, :n])
     jclo = np.where(bad[:, None], -_INF, res.lo[:, n:]).reshape(N, d, n).transpose(0, 2, 1)
     jchi = np.where(bad[:, None], _INF, res.hi[:, n:]).reshape(N, d, n).transpose(0, 2, 1)
+
     # M and ∂M/∂y at the y-centres
     def compute_c(uk: FloatArray) -> tuple[FloatArray, ...]:
         r_ = fns.ms.grad.evaluate_flat_detailed(uk, uk)
@@ -1723,8 +1829,12 @@ def _box_bounds(
     Mchi = np.where(pbad[:, None, None], _INF, Mchi)
     gj_lo = pr_lo[:, k2n:].reshape(N, p, k2n).transpose(0, 2, 1)[:, :nn]
     gj_hi = pr_hi[:, k2n:].reshape(N, p, k2n).transpose(0, 2, 1)[:, :nn]
-    dMclo = np.where(pbad[:, None, None, None], -_INF, gj_lo.reshape(N, n, n, p).transpose(0, 2, 1, 3))
-    dMchi = np.where(pbad[:, None, None, None], _INF, gj_hi.reshape(N, n, n, p).transpose(0, 2, 1, 3))
+    dMclo = np.where(
+        pbad[:, None, None, None], -_INF, gj_lo.reshape(N, n, n, p).transpose(0, 2, 1, 3)
+    )
+    dMchi = np.where(
+        pbad[:, None, None, None], _INF, gj_hi.reshape(N, n, n, p).transpose(0, 2, 1, 3)
+    )
     # second derivatives of ê over the box; ê and ∂ê over the box from their expansions
     A = _ehat_second_derivatives(fns, ylo, yhi, zlo, zhi, s)  # (N, n, d, d)
     jm_c = _mag(jclo, jchi)
@@ -1749,7 +1859,7 @@ def _box_bounds(
     mclo, mchi = _imatvec(Mclo, Mchi, zc, zc)
     vclo, vchi = _clean(_dn(mclo + eclo), _up(mchi + echi))
     # --- h̄: second-order Taylor form of h = 2(Mξ)ᵀê + ‖ê‖²
-    a_lo, a_hi = _idot(mclo, mchi, eclo, echi)
+    _, a_hi = _idot(mclo, mchi, eclo, echi)
     _, e2c_hi = _idot(eclo, echi, eclo, echi)
     hc_hi = _up(_up(2.0 * a_hi) + e2c_hi)
     # u_α at the centre: ξ_a -> M_c[:, a]; y_k -> ∂_k M_c ξ_c
@@ -1807,7 +1917,9 @@ def _box_bounds(
         # −∂²_aa ‖Mξ‖² = −2‖M_:a‖² for ξ_a; ≤ 2|Mξ|ᵀ|∂²_kk M ξ| for y_k
         q_term = np.empty((N, d))
         q_term[:, p:] = -2.0 * _dn(np.sum(_dn(_mig(Mlo, Mhi) ** 2), axis=1) * (1 - 8 * n * _U))
-        q_term[:, :p] = _up(2.0 * np.einsum("ni,nik->nk", _mag(mxlo, mxhi), uum[:, :, diag[:p], diag[:p]]))
+        q_term[:, :p] = _up(
+            2.0 * np.einsum("ni,nik->nk", _mag(mxlo, mxhi), uum[:, :, diag[:p], diag[:p]])
+        )
         neg_c = np.maximum(_up(neg_h + q_term), 0.0)
         neg_c = np.where(np.isnan(neg_c), _INF, neg_c)
         c_vtx = _up(cv_max + _up(0.5 * np.sum(neg_c * r_sq, axis=1) * (1 + 8 * d * _U)))
@@ -1840,10 +1952,17 @@ def _box_bounds(
     lb1 = np.where(mu >= 0, _dn(mu * nmin_eff), _dn(mu * np.minimum(R2, nmax)))
     sclo, schi = _imatvec(Slo, Shi, zc, zc)
     qs_lo, _ = _idot(zc, zc, sclo, schi)
-    lb2 = _dn(
-        qs_lo - _sum_up(_up(2.0 * _mag(sclo, schi) * zr), axis=1) + np.minimum(mu, 0.0) * r2
-    )
+    lb2 = _dn(qs_lo - _sum_up(_up(2.0 * _mag(sclo, schi) * zr), axis=1) + np.minimum(mu, 0.0) * r2)
     ub_d = _up(rest - np.maximum(lb1, lb2))
+    # relative (cone) form: ‖v‖² − ξᵀCξ = −ξᵀSξ + h ≤ ‖ξ‖²(−μ_b + √λ̄_b β‖ξ‖ + ¼β²‖ξ‖²),
+    # with ‖ê‖ ≤ ½β‖ξ‖² on the cone of the box (:func:`_cone_beta`); the bracket grows with ‖ξ‖
+    beta = _cone_beta(fns, ylo, yhi, zlo, zhi, s)
+    rn = np.sqrt(np.minimum(R2, nmax))
+    with np.errstate(invalid="ignore"):
+        br = _up(_up(np.sqrt(lam) * beta * rn) + _up(0.25 * beta * beta * rn * rn) - mu)
+        ub_d_cone = np.where(br < 0, _up(br * nmin_eff), _up(br * np.minimum(R2, nmax)))
+    ub_d_cone = np.where(np.isnan(ub_d_cone), _INF, ub_d_cone)
+    ub_d = np.minimum(ub_d, ub_d_cone)
     ub_d = np.where(np.isnan(ub_d), _INF, ub_d)
     # --- refutation at the centres (points of Y_t × unit ball)
     inside = _inside_polytope(yc, poly.A, poly.b) & (np.sum(zc * zc, axis=1) <= 1.0)
@@ -1857,7 +1976,9 @@ def _box_bounds(
     with np.errstate(invalid="ignore"):
         cont = ghc * rad + np.einsum("nab,na,nb->na", hh, rad, rad)
         cont = np.where((h_vtx <= h_tay)[:, None], 0.5 * neg_h * r_sq + ghc * rad, cont)
-    cont = np.where(use_tay[:, None], cont, h_nat[:, None] * rad / np.maximum(rad.sum(1), 1e-300)[:, None])
+    cont = np.where(
+        use_tay[:, None], cont, h_nat[:, None] * rad / np.maximum(rad.sum(1), 1e-300)[:, None]
+    )
     cont_c = cont.copy()
     cont_d = cont.copy()
     # the y-box widens λ̄_b / μ_b: their slack against the centre values, shared between
@@ -1877,6 +1998,52 @@ def _box_bounds(
     for c_ in (cont_c, cont_d):
         c_[~np.isfinite(c_)] = 1e300
     return _BoxBounds(ub_c, ub_d, inner, nmin_eff, nmax, refute_c, refute_d, cont_c, cont_d)
+
+
+_THREADS = 2  # numpy releases the GIL in its array loops: two halves run concurrently
+
+
+def _parallel_box_bounds(
+    fns: _TerminalFunctions,
+    poly: Polytope,
+    ylo: FloatArray,
+    yhi: FloatArray,
+    zlo: FloatArray,
+    zhi: FloatArray,
+    s: float,
+    kappa2: float,
+    r0: float,
+    R2: float,
+    vmax: tuple[FloatArray, FloatArray],
+) -> _BoxBounds:
+    """:func:`_box_bounds` on chunks of the items in threads; results concatenated."""
+    N = ylo.shape[0]
+    if _THREADS <= 1 or N < 2048:
+        return _box_bounds(fns, poly, ylo, yhi, zlo, zhi, s, kappa2, r0, R2, vmax)
+    cuts = np.linspace(0, N, _THREADS + 1).astype(int)
+    parts = [slice(cuts[i], cuts[i + 1]) for i in range(_THREADS)]
+    with ThreadPoolExecutor(max_workers=_THREADS) as ex:
+        futs = [
+            ex.submit(
+                _box_bounds,
+                fns,
+                poly,
+                ylo[sl],
+                yhi[sl],
+                zlo[sl],
+                zhi[sl],
+                s,
+                kappa2,
+                r0,
+                R2,
+                (vmax[0][sl], vmax[1][sl]),
+            )
+            for sl in parts
+        ]
+        res = [f.result() for f in futs]
+    return _BoxBounds(
+        *(np.concatenate([getattr(r, f.name) for r in res]) for f in fields(_BoxBounds))
+    )
 
 
 @dataclass
@@ -1900,9 +2067,7 @@ class _Pool:
 
     @staticmethod
     def concat(a: _Pool, b: _Pool) -> _Pool:
-        return _Pool(
-            *(np.concatenate([x, y]) for x, y in zip(a.arrays(), b.arrays(), strict=True))
-        )
+        return _Pool(*(np.concatenate([x, y]) for x, y in zip(a.arrays(), b.arrays(), strict=True)))
 
 
 def _directional_bnb(
@@ -1929,10 +2094,11 @@ def _directional_bnb(
     Returns
     -------
     ub_c : float
-        Certified ``max ‖v‖² = max V_f(φ)/ρ_Ω`` over all leaves.
+        Certified ``max ‖v‖² = max V_f(φ)/ρ_Ω``: the maximum of the bounds of all leaves,
+        settled or not (a sound bound even when the budget ran out).
     margin_d : float
-        Certified ``min −(decrease bound)/max‖ξ‖²`` over the shell leaves (``inf`` if
-        none).
+        Certified ``min −(bound)/max‖ξ‖²`` over all shell leaves (``inf`` if none); ``> 0``
+        certifies the decrease on the shell.
     refuted : str
         ``""``, ``"invariance"`` or ``"decrease"`` (a centre point violates it).
     n_boxes : int
@@ -1952,12 +2118,12 @@ def _directional_bnb(
     hi = np.hstack([np.repeat(yhi, O, axis=0), np.tile(zhi0, (B, 1))])
     V = poly.vertices
     yscale = np.maximum(V.max(axis=0) - V.min(axis=0), 1e-300)
-    kappa = math.sqrt(kappa2)
     thr_c = kappa2 * (1.0 - _REL_SAFETY)
     worst_c = 0.0
     worst_d = _INF
     n_boxes = 0
     refuted = ""
+    stuck = False  # a leaf that can no longer be bisected stayed unsettled
     parent_c = np.full(lo.shape[0], _INF)
     parent_d = np.full(lo.shape[0], _INF)
     vc, vh = _vertex_values(fns, lo, hi, s)
@@ -1992,7 +2158,7 @@ def _directional_bnb(
         if lo.shape[0]:
             ylo, yhi, zlo, zhi = lo[:, :p], hi[:, :p], lo[:, p:], hi[:, p:]
             vm = (vc.max(axis=1), vh.max(axis=1))
-            bb = _box_bounds(fns, poly, ylo, yhi, zlo, zhi, s, kappa2, r0, R2, vm)
+            bb = _parallel_box_bounds(fns, poly, ylo, yhi, zlo, zhi, s, kappa2, r0, R2, vm)
             n_boxes += lo.shape[0]
             if bb.refute_c.any():
                 refuted = "invariance"
@@ -2006,6 +2172,7 @@ def _directional_bnb(
             width = np.hstack([(yhi - ylo) / yscale, (zhi - zlo) / 2.0])
             splittable = (mid > lo) & (mid < hi) & (width > 1e-12)
             done = (ok_c & ok_d) | ~splittable.any(axis=1)
+            stuck = stuck or bool((done & ~(ok_c & ok_d)).any())
             fold(best_c[done], best_d[done], zlo[done], zhi[done])
             cont = np.where(~ok_c[:, None], bb.cont_c, 0.0) + np.where(
                 ~ok_d[:, None], bb.cont_d, 0.0
@@ -2014,9 +2181,7 @@ def _directional_bnb(
             bad = ~np.isfinite(cont).all(axis=1) | (cont >= 1e300).any(axis=1)
             cont = np.where(bad[:, None], width, cont)
             dim = np.argmax(np.where(splittable, cont, -1.0), axis=1)
-            gap = np.maximum(
-                np.where(ok_c, -_INF, best_c - thr_c), np.where(ok_d, -_INF, best_d)
-            )
+            gap = np.maximum(np.where(ok_c, -_INF, best_c - thr_c), np.where(ok_d, -_INF, best_d))
             live = ~done
             new = _Pool(
                 lo[live],
@@ -2029,15 +2194,6 @@ def _directional_bnb(
                 vh[live],
             )
             pool = _Pool.concat(pool, new)
-        if _DEBUG and pool.lo.shape[0]:
-            g = pool.gap
-            w = pool.hi - pool.lo
-            print(
-                f"[dir] boxes {n_boxes} live {g.size} gap med {np.median(g):.3g} "
-                f"max {g.max():.3g} wy {np.median(w[:, :p], axis=0)} "
-                f"wz {np.median(w[:, p:]):.3g} ysplit {np.mean(pool.dim < p):.2f} "
-                f"worst_c {worst_c:.5f} worst_d {worst_d:.5f}"
-            )
         if refuted or not pool.lo.shape[0]:
             break
         if time.perf_counter() >= deadline or n_boxes >= max_boxes:
@@ -2051,9 +2207,571 @@ def _directional_bnb(
         parent_c = np.concatenate([chosen.best_c, chosen.best_c])
         parent_d = np.concatenate([chosen.best_d, chosen.best_d])
     # unsettled leaves still carry sound bounds
-    if _DEBUG:
-        _LAST_POOL.clear()
-        _LAST_POOL.append(pool)
     fold(pool.best_c, pool.best_d, pool.lo[:, p:], pool.hi[:, p:])
-    converged = not refuted and not pool.lo.shape[0]
+    converged = not refuted and not stuck and not pool.lo.shape[0]
     return worst_c, worst_d, refuted, n_boxes, converged
+
+
+def _ball_beta(
+    fns: _TerminalFunctions, ylo: FloatArray, yhi: FloatArray, s: float, r: float
+) -> float:
+    """``β`` with ``‖ê(y, ξ)‖ ≤ ½ β ‖ξ‖²`` for all y in the boxes and ``‖ξ‖ ≤ r``
+    (``δ = sGξ``): as :func:`_cone_beta` over the bounding box of ``‖δ‖_P ≤ rs``."""
+    n = fns.n
+    wlo, whi, _, _ = fns.xu.enclose(ylo, yhi)
+    sig_x, sig_u = support_widths(fns.K, fns.P)
+    rad = np.concatenate([_up(r * s * sig_x * (1 + 1e-12)), _up(r * s * sig_u * (1 + 1e-12))])
+    res = fns.hess.evaluate_flat_detailed(_dn(wlo - rad), _up(whi + rad))
+    N = ylo.shape[0]
+    hlo = np.where(res.domain, -_INF, res.lo).reshape(N, n, n, n)
+    hhi = np.where(res.domain, _INF, res.hi).reshape(N, n, n, n)
+    glo, ghi = _cmatmul(fns.G, hlo, hhi)
+    glo, ghi = _cmatmul(fns.G, glo.transpose(0, 1, 3, 2), ghi.transpose(0, 1, 3, 2))
+    xlo, xhi = _cmatmul(s * fns.H, glo.reshape(N, n, n * n), ghi.reshape(N, n, n * n))
+    Am = (_mag(xlo, xhi) * (1 + 1e-12)).reshape(N, n, n, n)
+    Am = 0.5 * (Am + Am.transpose(0, 1, 3, 2))
+    if not np.isfinite(Am).all():
+        return _INF
+    lm = np.linalg.eigvalsh(Am.reshape(-1, n, n))[:, -1].reshape(N, n)
+    fro = np.sqrt(np.sum(Am * Am, axis=(2, 3)))
+    lm = _up(np.maximum(lm, 0.0) + _LINALG_SAFETY * fro)
+    return float(_up(np.sqrt(_sum_up(_up(lm * lm), axis=1))).max())
+
+
+def _inner_radius(
+    fns: _TerminalFunctions,
+    linear: LinearCertificate,
+    s: float,
+    candidates: Sequence[float] = (0.6, 0.5, 0.4, 0.35, 0.3, 0.25, 0.2, 0.15, 0.1, 0.06, 0.03),
+) -> tuple[float, float, str]:
+    """Largest ``r₀`` (fraction of ``s = √ρ_Ω``) on whose ball the analytic decrease holds.
+
+    For ``‖δ‖_P ≤ r₀ s`` the analytic certificate with the remainder bound of that ball
+    reads ``μ − (√λ̄ η' s' + ¼ η'² s'²) ≥ 0`` (``s' = r₀ s``, :func:`decrease_margin`);
+    ``η' s'`` is bounded both by the Hessian / vertex bound η of the item-2 remainder
+    (:func:`certify_remainder`) and by ``β r₀`` from :func:`_ball_beta` (the Hessian in the
+    P-metric directly). Returns ``(r₀, margin, which bound)``; ``r₀ = 0`` if none holds.
+    """
+    sig_x, sig_u = support_widths(fns.K, fns.P)
+    lam, mu = linear.lambda_bar, linear.mu
+    for r in candidates:
+        beta = _ball_beta(fns, linear.box_lo, linear.box_hi, s, r)
+        m_beta = mu - (math.sqrt(lam) * beta * r + 0.25 * beta * beta * r * r)
+        rem = certify_remainder(
+            fns, linear.box_lo, linear.box_hi, r * s, sig_x, sig_u, subdivisions=1
+        )
+        m_eta = decrease_margin(lam, mu, rem.eta, (r * s) ** 2)
+        best = max(m_beta, m_eta)
+        if math.isfinite(best) and best > _REL_SAFETY:
+            which = "P-metric Hessian bound β" if m_beta >= m_eta else "η (Hessian, vertices)"
+            return float(r), float(best), which
+    return 0.0, -_INF, "none"
+
+
+def certify_terminal(
+    design: Design,
+    plant: Plant,
+    rho: float,
+    *,
+    linear: LinearCertificate | None = None,
+    time_budget_s: float = 120.0,
+    max_boxes: int = 5_000_000,
+    functions: _TerminalFunctions | None = None,
+) -> DirectionalCertificate | None:
+    """Item 2, directional refinement: certify (5.5) and (lyap_ineq) at level ρ.
+
+    Parameters
+    ----------
+    design : Design
+        Needs ``gain``, ``tubes`` (for ``c = omega_inflation(P, F(N_p−1))``) and
+        ``setpoints``.
+    plant : Plant
+        Needs ``closed_form``.
+    rho : float
+        The level ρ (``ρ_Ω = (√ρ + c)²``).
+    linear : LinearCertificate, optional
+        Reused (its y-boxes start the search); computed if absent.
+    time_budget_s, max_boxes : float, int
+        Budget of the branch and bound; when spent, the certificate says not certified
+        (the bounds found so far are reported, they are sound).
+
+    Returns
+    -------
+    DirectionalCertificate or None
+        ``None`` without a closed-form steady state.
+    """
+    t0 = time.perf_counter()
+    if plant.closed_form is None:
+        return None
+    fns = functions or _TerminalFunctions(plant, design.gain.K, design.gain.P, design.spec.Q)
+    if linear is None:
+        linear = certify_linear(design, plant, functions=fns)
+    c = _inflation(design)
+    rho_omega = (math.sqrt(rho) + c) ** 2
+    s = math.sqrt(rho_omega)
+    kappa2 = rho / rho_omega
+    r0, inner_margin, _ = _inner_radius(fns, linear, s)
+    # without an inner ball the decrease near δ = 0 cannot be settled: certify (5.5) only
+    r_eff = r0 if r0 > 0 else 2.0
+    budget = max(time_budget_s - (time.perf_counter() - t0), 0.0)
+    ub_c, m_d, refuted, n_boxes, converged = _directional_bnb(
+        fns,
+        design.setpoints.polytope,
+        s,
+        kappa2,
+        r_eff,
+        time.perf_counter() + budget,
+        max_boxes,
+        y_boxes=(linear.box_lo, linear.box_hi),
+    )
+    bound = float(_up(s * math.sqrt(ub_c))) if math.isfinite(ub_c) else _INF
+    # the bounds folded over all leaves (settled or not) decide, each condition on its own
+    inv_ok = bool(ub_c <= kappa2 * (1.0 - _REL_SAFETY) and refuted != "invariance")
+    dec_ok = bool(r0 > 0 and m_d > 0 and refuted != "decrease")
+    dec_margin = min(m_d, inner_margin) if r0 > 0 else -_INF
+    return DirectionalCertificate(
+        rho=float(rho),
+        rho_omega=float(rho_omega),
+        invariance_certified=inv_ok,
+        invariance_bound=bound,
+        invariance_margin=float(math.sqrt(rho) - bound),
+        decrease_certified=dec_ok,
+        decrease_margin=float(dec_margin),
+        inner_radius=float(r0),
+        inner_margin=float(inner_margin),
+        refuted=refuted,
+        n_boxes=int(n_boxes),
+        converged=bool(converged),
+        seconds=time.perf_counter() - t0,
+    )
+
+
+def _premise_failure(design: Design, plant: Plant, n_samples: int = 500) -> str:
+    """``""`` if the closed form is an equilibrium of f at samples of Y_t (the premise
+    ``φ(0) = 0``, checked to the residual tolerance of :func:`plant.steady_state`), else the
+    reason. A numerical check of a premise, not part of the certificate."""
+    from .plant import steady_state
+
+    ys = design.setpoints.polytope.interior_samples(n_samples, seed=3)
+    ss = steady_state(plant, ys)
+    if ss.ok.all():
+        return ""
+    return (
+        "not certified: the closed-form steady state is not an equilibrium of f "
+        f"(residual up to {float(np.max(ss.residual)):.3g})"
+    )
+
+
+def _inflation(design: Design) -> float:
+    """``c = max_{|e| ≤ F(N_p−1)} ‖e‖_P`` for the design's P and tubes."""
+    return omega_inflation(design.gain.P, design.tubes.F[max(design.N - 1, 0)])
+
+
+def _room_cap(adm: AdmissibilityCertificate, c: float) -> float:
+    """Largest ρ with certified room for Ass. 5.2 and 5.3: ``min(s_f², (s_Ω − c)²)``."""
+    a = adm.s_omega_lower - c
+    b = adm.s_xf_lower
+    if not (adm.admissible and a > 0 and b > 0):
+        return 0.0
+    return float(_dn(min(a, b) ** 2 * (1.0 - _REL_SAFETY)))
+
+
+def _level_search(
+    design: Design,
+    plant: Plant,
+    adm: AdmissibilityCertificate,
+    linear: LinearCertificate,
+    fns: _TerminalFunctions,
+    deadline: float,
+    factor: float = 0.9,
+    bisections: int = 3,
+) -> tuple[float, list[DirectionalCertificate]]:
+    """Scan ρ down from the room cap by ``factor`` until (5.5) and (lyap_ineq) are
+    certified, then bisect (in log ρ) towards the last failure. Returns the largest
+    certified ρ (0.0 if none) and the certificates computed."""
+    runs: list[DirectionalCertificate] = []
+    top = _room_cap(adm, _inflation(design))
+    if top <= 0:
+        return 0.0, runs
+
+    def attempt(level: float) -> bool:
+        left = deadline - time.perf_counter()
+        if left <= 0:
+            return False
+        cert = certify_terminal(
+            design, plant, level, linear=linear, time_budget_s=left, functions=fns
+        )
+        assert cert is not None
+        runs.append(cert)
+        return cert.invariance_certified and cert.decrease_certified
+
+    level, failed = top, None
+    while time.perf_counter() < deadline and level > top * 1e-3:
+        if attempt(level):
+            break
+        if runs and runs[-1].refuted == "invariance" and level < top * factor**2:
+            return 0.0, runs  # (5.5) fails below some level: smaller levels fail too
+        failed, level = level, level * factor
+    else:
+        return 0.0, runs
+    best = level
+    if failed is None:
+        return best, runs
+    lo, hi = best, failed
+    for _ in range(bisections):
+        if time.perf_counter() >= deadline:
+            break
+        mid = math.sqrt(lo * hi)
+        if attempt(mid):
+            lo = best = mid
+        else:
+            hi = mid
+    return float(best), runs
+
+
+def certified_level(
+    design: Design,
+    plant: Plant,
+    *,
+    time_budget_s: float = 120.0,
+    tol: float = 1e-3,
+) -> float:
+    """The largest ρ at which Ass. 5.2, 5.3 (certified room over Y_t), 5.5 and
+    (lyap_ineq) are all certified for every ``y_s ∈ Y_t``; ``0.0`` if none is found.
+
+    The room conditions cap ρ at ``min(s_f², (s_Ω − c)²)`` (item 1); below the cap the
+    level is found by a downward scan (factor 0.9) and bisection, each trial a
+    :func:`certify_terminal` run (the admissible set of ρ need not be an interval: on
+    the four-tank design (5.5) itself fails below ≈ 0.78 ρ_design, because the
+    inflation c of Ω does not shrink with ρ).
+    """
+    t0 = time.perf_counter()
+    if plant.closed_form is None or _premise_failure(design, plant):
+        return 0.0
+    adm = certify_admissibility(design, plant, tol=tol, time_budget_s=0.2 * time_budget_s)
+    if adm is None or not adm.admissible:
+        return 0.0
+    fns = _TerminalFunctions(plant, design.gain.K, design.gain.P, design.spec.Q)
+    linear = certify_linear(design, plant, functions=fns, time_budget_s=0.1 * time_budget_s)
+    assert linear is not None
+    rho, _ = _level_search(design, plant, adm, linear, fns, t0 + time_budget_s)
+    return rho
+
+
+# ==========================================================================================
+# 3. The whole certificate
+# ==========================================================================================
+
+
+@dataclass(frozen=True)
+class ConditionResult:
+    """One certified (or not) condition: ``margin ≥ 0`` and ``certified`` when it holds."""
+
+    name: str
+    reference: str
+    certified: bool
+    margin: float
+    method: str
+    detail: str
+
+
+@dataclass(frozen=True, eq=False)
+class TerminalCertificate:
+    """Certified feasible setpoints and terminal ingredients of a design.
+
+    Attributes
+    ----------
+    rho, rho_omega, inflation : float
+        The level checked (the design's ρ unless given), ``ρ_Ω`` and ``c``.
+    admissibility_margin, admissibility_sampled : float
+        Certified lower bound / sampled minimum over Y_t of the stage-N_p ε-margins.
+    room_omega_margin, room_xf_margin : float
+        Certified margins of Ass. 5.2 (``s_Ω − √ρ_Ω``) and 5.3 (``s_f − √ρ``), units of
+        √level.
+    lambda_bar, mu, eta : float
+        λ̄ (≥ ‖P^{1/2}A_K P^{-1/2}‖² on Y_t), μ (≤ λ_min of the linear decrease matrix),
+        η (``‖e‖_P ≤ ½ η ‖δ‖²_P`` on Ω).
+    invariance_margin_analytic, decrease_margin_analytic : float
+        ``√ρ − (√λ̄ √ρ_Ω + ½ η ρ_Ω)`` and ``μ − (√λ̄ η √ρ_Ω + ¼ η² ρ_Ω)``.
+    invariance_margin, decrease_margin : float
+        The best certified margins (same units): the analytic ones or, when larger, those
+        of the directional branch and bound (:class:`DirectionalCertificate`).
+    rho_certified : float
+        The largest certified ρ found (:func:`certified_level`); ``nan`` if not searched.
+    certified_admissible, certified_omega_in_Z, certified_xf_in_Z, certified_invariance,
+    certified_decrease : bool
+        Each condition certified at ``rho``.
+    conditions : tuple of ConditionResult
+        The same, with method and detail, for reports.
+    status : str
+        Summary; ``"not certified: no closed-form steady state"`` when applicable.
+    """
+
+    rho: float
+    rho_omega: float
+    inflation: float
+    admissibility_margin: float
+    admissibility_sampled: float
+    room_omega_margin: float
+    room_xf_margin: float
+    lambda_bar: float
+    lambda_sampled: float
+    mu: float
+    mu_sampled: float
+    eta: float
+    invariance_margin_analytic: float
+    decrease_margin_analytic: float
+    invariance_margin: float
+    decrease_margin: float
+    rho_certified: float
+    rho_design: float
+    certified_admissible: bool
+    certified_omega_in_Z: bool
+    certified_xf_in_Z: bool
+    certified_invariance: bool
+    certified_decrease: bool
+    n_boxes: int
+    seconds: float
+    method: str
+    status: str
+    conditions: tuple[ConditionResult, ...] = field(default_factory=tuple)
+    admissibility: AdmissibilityCertificate | None = None
+    linear: LinearCertificate | None = None
+    remainder: RemainderBound | None = None
+    directional: tuple[DirectionalCertificate, ...] = field(default_factory=tuple)
+
+    @property
+    def all_certified(self) -> bool:
+        """Every condition certified at ``rho``."""
+        return bool(
+            self.certified_admissible
+            and self.certified_omega_in_Z
+            and self.certified_xf_in_Z
+            and self.certified_invariance
+            and self.certified_decrease
+        )
+
+
+_METHOD = (
+    "interval arithmetic (outward rounded) over partitions covering Y_t (and Y_t × Ω): "
+    "admissibility/room by branch and bound in y; λ̄, μ from interval matrices; η from the "
+    "interval Hessian; (5.5)/(lyap_ineq) analytically (triangle inequality) and by a "
+    "directional branch and bound in (y, ξ) with second-order/vertex forms"
+)
+
+
+def _not_certified(design: Design, rho: float, reason: str, t0: float) -> TerminalCertificate:
+    nan = float("nan")
+    names = [
+        ("admissibility", "Ass. 7 / Y_t"),
+        ("ass5.2_omega_in_Z", "Ass. 5.2"),
+        ("ass5.3_xf_in_Z", "Ass. 5.3"),
+        ("ass5.5_invariance", "Ass. 5.5"),
+        ("lyap_decrease", "eq. (lyap_ineq)"),
+    ]
+    conds = tuple(ConditionResult(n, r, False, nan, "none", reason) for n, r in names)
+    return TerminalCertificate(
+        rho=float(rho),
+        rho_omega=nan,
+        inflation=nan,
+        admissibility_margin=nan,
+        admissibility_sampled=nan,
+        room_omega_margin=nan,
+        room_xf_margin=nan,
+        lambda_bar=nan,
+        lambda_sampled=nan,
+        mu=nan,
+        mu_sampled=nan,
+        eta=nan,
+        invariance_margin_analytic=nan,
+        decrease_margin_analytic=nan,
+        invariance_margin=nan,
+        decrease_margin=nan,
+        rho_certified=0.0,
+        rho_design=float(design.level.rho) if design.level is not None else nan,
+        certified_admissible=False,
+        certified_omega_in_Z=False,
+        certified_xf_in_Z=False,
+        certified_invariance=False,
+        certified_decrease=False,
+        n_boxes=0,
+        seconds=time.perf_counter() - t0,
+        method="none",
+        status=reason,
+        conditions=conds,
+    )
+
+
+def certify_design(
+    design: Design,
+    plant: Plant,
+    *,
+    rho: float | None = None,
+    time_budget_s: float = 240.0,
+    tol: float = 1e-3,
+    search_level: bool = True,
+) -> TerminalCertificate:
+    """Certify Y_t and the terminal ingredients of a design (items 1–3 of the module doc).
+
+    Parameters
+    ----------
+    design : Design
+        Needs ``gain``, ``tubes``, ``setpoints`` (and ``level`` unless ``rho`` is given).
+    plant : Plant
+        Its ``closed_form`` is needed; without one every condition is reported as
+        ``"not certified: no closed-form steady state"`` (never a guess).
+    rho : float, optional
+        Level to check; the design's ``level.rho`` by default.
+    time_budget_s : float
+        Wall-clock budget of the whole call. On the four-tank reference a directional
+        certification takes ≈ 40 s on two cores.
+    tol : float
+        Relative tolerance of the item-1/2 bounds against their sampled values.
+    search_level : bool
+        Also search the largest certified ρ (:func:`certified_level`); ``rho_certified``
+        is ``nan`` otherwise.
+
+    Returns
+    -------
+    TerminalCertificate
+    """
+    t0 = time.perf_counter()
+    deadline = t0 + time_budget_s
+    if rho is None:
+        rho = float(design.level.rho)
+    if plant.closed_form is None:
+        return _not_certified(design, rho, NO_CLOSED_FORM, t0)
+    premise = _premise_failure(design, plant)
+    if premise:
+        return _not_certified(design, rho, premise, t0)
+    c = _inflation(design)
+    rho_omega = (math.sqrt(rho) + c) ** 2
+    adm = certify_admissibility(design, plant, tol=tol, time_budget_s=0.1 * time_budget_s)
+    fns = _TerminalFunctions(plant, design.gain.K, design.gain.P, design.spec.Q)
+    linear = certify_linear(design, plant, functions=fns, time_budget_s=0.1 * time_budget_s)
+    assert adm is not None and linear is not None
+    sig_x, sig_u = support_widths(design.gain.K, design.gain.P)
+    rem = certify_remainder(
+        fns, linear.box_lo, linear.box_hi, math.sqrt(rho_omega), sig_x, sig_u, subdivisions=2
+    )
+    m52, m53 = adm.room_margins(rho, c)
+    inv_a = invariance_margin(linear.lambda_bar, rem.eta, rho, rho_omega)
+    dec_a = decrease_margin(linear.lambda_bar, linear.mu, rem.eta, rho_omega)
+    room_ok = adm.admissible and m52 >= 0 and m53 >= 0
+    runs: list[DirectionalCertificate] = []
+    here: DirectionalCertificate | None = None
+    if room_ok and not (inv_a >= 0 and dec_a >= 0):
+        # the analytic certificate does not hold: the directional branch and bound
+        here = certify_terminal(
+            design,
+            plant,
+            rho,
+            linear=linear,
+            time_budget_s=max(deadline - time.perf_counter(), 0.0),
+            functions=fns,
+        )
+        assert here is not None
+        runs.append(here)
+    inv_ok = inv_a >= 0 or (here is not None and here.invariance_certified)
+    dec_ok = dec_a >= 0 or (here is not None and here.decrease_certified)
+    inv_m = max(inv_a, here.invariance_margin if here is not None else -_INF)
+    dec_m = max(dec_a, here.decrease_margin if here is not None else -_INF)
+    if not room_ok:
+        inv_ok = dec_ok = False
+    rho_cert = float("nan")
+    if search_level:
+        if room_ok and inv_ok and dec_ok and rho >= _room_cap(adm, c) * (1 - 1e-6):
+            rho_cert = rho
+        else:
+            rho_cert, more = _level_search(design, plant, adm, linear, fns, deadline)
+            runs.extend(more)
+            if room_ok and inv_ok and dec_ok:
+                rho_cert = max(rho_cert, rho)
+    why_dir = (
+        "directional B&B"
+        + (f" ({here.n_boxes} boxes, inner ball r0={here.inner_radius:.2f})" if here else "")
+        if here is not None
+        else "analytic"
+    )
+    conds = (
+        ConditionResult(
+            "admissibility",
+            "Ass. 7 / Y_t",
+            adm.admissible,
+            adm.margin_lower,
+            adm.method,
+            f"sampled min {adm.margin_sampled:.6g} over {adm.n_samples} samples",
+        ),
+        ConditionResult(
+            "ass5.2_omega_in_Z",
+            "Ass. 5.2",
+            bool(adm.admissible and m52 >= 0),
+            m52,
+            "support function + certified room over Y_t",
+            "s_Omega - sqrt(rho_Omega), units of sqrt(level)",
+        ),
+        ConditionResult(
+            "ass5.3_xf_in_Z",
+            "Ass. 5.3",
+            bool(adm.admissible and m53 >= 0),
+            m53,
+            "support function + certified room over Y_t",
+            "s_f - sqrt(rho), units of sqrt(level)",
+        ),
+        ConditionResult(
+            "ass5.5_invariance",
+            "Ass. 5.5",
+            bool(inv_ok),
+            inv_m,
+            why_dir if inv_a < 0 else "analytic",
+            f"analytic margin {inv_a:.4g}; sqrt(rho) - max ||phi||_P",
+        ),
+        ConditionResult(
+            "lyap_decrease",
+            "eq. (lyap_ineq)",
+            bool(dec_ok),
+            dec_m,
+            why_dir if dec_a < 0 else "analytic",
+            f"analytic margin {dec_a:.4g}; -max (dV_f + l)/V_f",
+        ),
+    )
+    n_boxes = adm.n_boxes + linear.n_boxes + rem.n_boxes + sum(r.n_boxes for r in runs)
+    ok = all(cd.certified for cd in conds)
+    return TerminalCertificate(
+        rho=float(rho),
+        rho_omega=float(rho_omega),
+        inflation=float(c),
+        admissibility_margin=adm.margin_lower,
+        admissibility_sampled=adm.margin_sampled,
+        room_omega_margin=float(m52),
+        room_xf_margin=float(m53),
+        lambda_bar=linear.lambda_bar,
+        lambda_sampled=linear.lambda_sampled,
+        mu=linear.mu,
+        mu_sampled=linear.mu_sampled,
+        eta=rem.eta,
+        invariance_margin_analytic=float(inv_a),
+        decrease_margin_analytic=float(dec_a),
+        invariance_margin=float(inv_m),
+        decrease_margin=float(dec_m),
+        rho_certified=float(rho_cert),
+        rho_design=float(design.level.rho) if design.level is not None else float("nan"),
+        certified_admissible=adm.admissible,
+        certified_omega_in_Z=conds[1].certified,
+        certified_xf_in_Z=conds[2].certified,
+        certified_invariance=bool(inv_ok),
+        certified_decrease=bool(dec_ok),
+        n_boxes=int(n_boxes),
+        seconds=time.perf_counter() - t0,
+        method=_METHOD,
+        status=(
+            "certified"
+            if ok
+            else "not certified: " + ", ".join(cd.name for cd in conds if not cd.certified)
+        ),
+        conditions=conds,
+        admissibility=adm,
+        linear=linear,
+        remainder=rem,
+        directional=tuple(runs),
+    )
