@@ -119,6 +119,7 @@ __all__ = [
     "AdmissibilityCertificate",
     "ConditionResult",
     "DirectionalCertificate",
+    "JacobianCertificate",
     "LinearCertificate",
     "RemainderBound",
     "TerminalCertificate",
@@ -127,6 +128,7 @@ __all__ = [
     "certify_design",
     "certify_linear",
     "certify_remainder",
+    "certify_steady_state_jacobian",
     "certify_terminal",
     "decrease_margin",
     "invariance_margin",
@@ -781,6 +783,143 @@ def certify_admissibility(
         seconds=time.perf_counter() - t0,
         method="interval branch and bound over y-boxes covering Y_t (natural ∩ mean-value "
         "enclosures of the closed-form steady state); boxes outside Y_t dropped",
+    )
+
+
+# ==========================================================================================
+# 1b. Regularity of the steady-state Jacobian over Y_t (Ass. 3)
+# ==========================================================================================
+
+
+@dataclass(frozen=True, eq=False)
+class JacobianCertificate:
+    """Certified regularity of ``J(y) = [[f_x − I, f_u], [h_x, h_u]]`` at ``(x_s(y), u_s(y), 0)``
+    for every ``y ∈ Y_t`` (Ass. 3, Remark: the steady-state map is locally unique).
+
+    Attributes
+    ----------
+    margin : float
+        ``1 − max_b ‖ |I − R_b J_c| + |R_b| ΔJ ‖_∞`` over the leaves ``b`` (``R_b ≈ J_c⁻¹``):
+        ``> 0`` certifies that every matrix of every leaf's interval matrix is
+        non-singular (``‖I − R J‖ < 1`` ⇒ ``R J`` invertible).
+    min_inverse_condition : float
+        Sampled ``min σ_min/σ_max`` of ``J`` (evidence, not part of the bound).
+    certified : bool
+    """
+
+    margin: float
+    min_inverse_condition: float
+    certified: bool
+    n_boxes: int
+    converged: bool
+    seconds: float
+    method: str = (
+        "interval matrix of J over y-boxes covering Y_t; ‖|I − R J_c| + |R| ΔJ‖_∞ < 1 "
+        "with R ≈ J_c⁻¹ (rounding of R J_c bounded by γ_n |R||J_c|)"
+    )
+
+
+def _regularity_norms(jlo: FloatArray, jhi: FloatArray) -> FloatArray:
+    """``‖ |I − R J_c| + |R| ΔJ ‖_∞`` (upper bound) per interval matrix (N, k, k); ``inf``
+    where an entry is unbounded or ``J_c`` is numerically singular."""
+    n, k = jlo.shape[0], jlo.shape[1]
+    c, r = _mid_rad(jlo.reshape(n, -1), jhi.reshape(n, -1))
+    Jc, dJ = c.reshape(n, k, k), r.reshape(n, k, k)
+    out = np.full(n, _INF)
+    finite = np.isfinite(dJ).all(axis=(1, 2))
+    for i in np.flatnonzero(finite):
+        try:
+            R = np.linalg.inv(Jc[i])
+        except np.linalg.LinAlgError:
+            continue
+        if not np.isfinite(R).all():
+            continue
+        absR = np.abs(R)
+        # |fl(R J_c) − R J_c| ≤ γ_k |R| |J_c|, γ_k = k u / (1 − k u) (doubled for the
+        # subtraction from I)
+        gamma = 2.0 * (k + 2) * _U / (1.0 - (k + 2) * _U)
+        E = _up(np.abs(np.eye(k) - R @ Jc[i]) + gamma * (absR @ np.abs(Jc[i])))
+        E = _up(E + _up(absR @ dJ[i]) * (1 + 4 * k * _U))
+        out[i] = float(_sum_up(E, axis=1).max())
+    return out
+
+
+def certify_steady_state_jacobian(
+    design: Design,
+    plant: Plant,
+    *,
+    target: float = 0.5,
+    time_budget_s: float = 20.0,
+    max_boxes: int = 100_000,
+    n_samples: int = 2000,
+) -> JacobianCertificate | None:
+    """Certify that ``J(y)`` is non-singular on all of ``Y_t`` (Ass. 3).
+
+    Branch and bound over y-boxes (bounding box of Y_t, boxes outside dropped): a leaf is
+    settled when its regularity norm (:func:`_regularity_norms`) is ``≤ target``; boxes
+    above are bisected until the budget is spent. The margin is ``1 − max`` over all
+    leaves, settled or not (sound whatever the budget).
+
+    Returns
+    -------
+    JacobianCertificate or None
+        ``None`` without a closed-form steady state or when ``J`` is not square (``p ≠ m``).
+    """
+    t0 = time.perf_counter()
+    sym = steady_state_expressions(plant)
+    if sym is None or plant.p != plant.m:
+        return None
+    y, xs, us = sym
+    w0 = ca.DM.zeros(plant.r)
+    J = ca.vertcat(
+        ca.horzcat(
+            ca.jacobian(plant.f_expr, plant.x) - ca.DM.eye(plant.n),
+            ca.jacobian(plant.f_expr, plant.u),
+        ),
+        ca.horzcat(ca.jacobian(plant.h_expr, plant.x), ca.jacobian(plant.h_expr, plant.u)),
+    )
+    Jy = ca.substitute([J], [plant.x, plant.u, plant.w], [xs, us, w0])[0]
+    k = plant.n + plant.m
+    enc = _Taylor2(Jy, y)
+    poly = design.setpoints.polytope
+    ys = poly.interior_samples(n_samples, seed=5)
+    vals = np.asarray(enc.numeric(ys.T), dtype=float).reshape(k, k, -1, order="F")
+    sv = np.linalg.svd(np.moveaxis(vals, 2, 0), compute_uv=False)
+    inv_cond = float((sv[:, -1] / sv[:, 0]).min())
+    V = poly.vertices
+    lo = V.min(axis=0, keepdims=True).astype(float)
+    hi = V.max(axis=0, keepdims=True).astype(float)
+    scale = np.maximum(hi[0] - lo[0], 1e-300)
+    worst, n_boxes, converged = 0.0, 0, True
+    while lo.shape[0]:
+        out = _outside_polytope(lo, hi, poly.A, poly.b)
+        lo, hi = lo[~out], hi[~out]
+        if not lo.shape[0]:
+            break
+        glo, ghi, _, _ = enc.enclose(lo, hi)
+        n_boxes += lo.shape[0]
+        # vec() is column-major: entry (i, j) at j*k + i
+        jlo = glo.reshape(-1, k, k).transpose(0, 2, 1)
+        jhi = ghi.reshape(-1, k, k).transpose(0, 2, 1)
+        norms = _regularity_norms(jlo, jhi)
+        can_split = ((hi - lo) / scale).max(axis=1) > 1e-6
+        last = time.perf_counter() >= t0 + time_budget_s or n_boxes >= max_boxes
+        done = (norms <= target) | ~can_split | last
+        if (norms[done] > target).any():
+            converged = False
+        if done.any():
+            worst = max(worst, float(norms[done].max()))
+        lo, hi = lo[~done], hi[~done]
+        if lo.shape[0]:
+            lo, hi = _bisect(lo, hi, np.argmax((hi - lo) / scale, axis=1))
+    margin = 1.0 - worst
+    return JacobianCertificate(
+        margin=float(margin),
+        min_inverse_condition=inv_cond,
+        certified=bool(margin > 0),
+        n_boxes=n_boxes,
+        converged=converged,
+        seconds=time.perf_counter() - t0,
     )
 
 

@@ -15,10 +15,12 @@ from conftest import four_tank_steady_state
 
 from rnmpct_cli.certify import (
     NO_CLOSED_FORM,
+    _regularity_norms,
     certified_level,
     certify_admissibility,
     certify_design,
     certify_linear,
+    certify_steady_state_jacobian,
     certify_terminal,
     decrease_margin,
     invariance_margin,
@@ -239,3 +241,38 @@ def test_certified_level_is_positive_and_below_the_sampled_limits(ref, samples):
             phi = plant.step(xs[i] + delta, us[i] + K @ delta, np.zeros(2)) - xs[i]
             assert phi @ P @ phi <= rho_c
             assert phi @ P @ phi - delta @ P @ delta + delta @ Q @ delta < 0
+
+
+# --- Ass. 3: regularity of the steady-state Jacobian ---------------------------------------
+
+
+def test_regularity_norm_refuses_a_box_containing_a_singular_matrix():
+    rng = np.random.default_rng(RNG_SEED)
+    for _ in range(50):
+        A = rng.standard_normal((4, 4))
+        u, sv, vt = np.linalg.svd(A)
+        sv[-1] = 0.0
+        S = (u * sv) @ vt  # singular
+        r = 1e-3 + rng.random((4, 4)) * 1e-2
+        c = S + rng.uniform(-1, 1, (4, 4)) * r  # the box [c - r, c + r] contains S
+        norm = _regularity_norms((c - r)[None], (c + r)[None])[0]
+        assert norm >= 1.0
+    # a well-conditioned matrix with a small box is certified regular
+    c = np.eye(4) + 0.1 * rng.standard_normal((4, 4))
+    norm = _regularity_norms((c - 1e-4)[None], (c + 1e-4)[None])[0]
+    assert norm < 0.01
+
+
+def test_steady_state_jacobian_is_certified_regular_on_Y_t(ref, samples):
+    design, plant = ref
+    cert = certify_steady_state_jacobian(design, plant)
+    assert cert is not None and cert.certified and cert.converged
+    assert 0 < cert.margin < 1
+    # independent evidence: the Jacobian of the hand-derived steady state is regular
+    _, xs, us = samples
+    A, B = plant.linearise(xs[::50], us[::50])
+    C = np.hstack([np.eye(2), np.zeros((2, 2))])
+    for Ai, Bi in zip(A, B, strict=True):
+        J = np.block([[Ai - np.eye(4), Bi], [C, np.zeros((2, 2))]])
+        assert np.linalg.cond(J) < 1e4
+    assert cert.min_inverse_condition > 1e-4
