@@ -203,11 +203,12 @@ def design_all_cmd(
 
 def _print_checks(checks) -> int:
     table = Table(title="verification")
-    for col in ("check", "reference", "result", "margin", "how"):
+    for col in ("check", "reference", "result", "margin", "evidence", "how"):
         table.add_column(col)
     for c in checks:
         res = "[green]PASS[/]" if c.passed else "[bold red]FAIL[/]"
-        table.add_row(c.name, c.reference, res, f"{c.margin:.4g}", c.method)
+        ev = "[yellow]sampled[/]" if c.evidence == "sampled" else c.evidence
+        table.add_row(c.name, c.reference, res, f"{c.margin:.4g}", ev, c.method)
     out.print(table)
     failed = [c.name for c in checks if not c.passed]
     if failed:
@@ -222,28 +223,57 @@ def verify(
     artifact: ArtArg,
     spec: Annotated[Path | None, typer.Option(help="Refuse if made from another spec.")] = None,
     report: Annotated[Path | None, typer.Option(help="Write a Markdown certificate.")] = None,
-    strict: Annotated[bool, typer.Option(help="Also fail checks that rest on sampling.")] = False,
+    strict: Annotated[
+        bool, typer.Option(help="Also fail every check that rests on sampling only.")
+    ] = False,
+    certify: Annotated[
+        bool,
+        typer.Option(
+            help="Certify by interval branch and bound what sampling only suggests (Lipschitz "
+            "tables, Ass. 3, the LMIs over Y_t, Ass. 5.2/5.3/5.5, the decrease, Ass. 7); "
+            "--no-certify gives the quick sampled checks."
+        ),
+    ] = True,
+    budget: Annotated[
+        float, typer.Option(help="Wall-clock budget of the certification, seconds.", min=1.0)
+    ] = 300.0,
 ) -> None:
-    """Check every numerically checkable assumption of the paper; exit 1 if any fails."""
+    """Check every numerically checkable assumption of the paper; exit 1 if any fails.
+
+    Each check says how it was obtained: exact, by construction, certified (a sound bound
+    over the whole set) or sampled (evidence from finitely many points). A condition that
+    cannot be certified keeps its sampled margin and is flagged NOT CERTIFIED (with the
+    largest certified rho); --strict then fails it.
+    """
     from .artifact import load_design
     from .plant import build_plant
     from .verification import verify_design
 
     def go() -> int:
         d = load_design(artifact, spec)
-        checks = verify_design(d, build_plant(d.spec))
+        with out.status("verifying ...") as status:
+
+            def say(msg: str) -> None:
+                status.update(msg)
+
+            checks = verify_design(
+                d, build_plant(d.spec), certify=certify, time_budget_s=budget, progress=say
+            )
         if strict:
             from dataclasses import replace
 
             checks = [
                 replace(c, passed=False, detail=c.detail + " (sampled only: --strict)")
-                if c.passed and "sampled" in c.method
+                if c.passed and c.evidence == "sampled"
                 else c
                 for c in checks
             ]
         if report is not None:
             _write_report(report, artifact, d, checks)
             out.print(f"wrote {report}")
+        for c in checks:
+            if "NOT CERTIFIED" in c.detail:
+                err.print(Text(f"NOT CERTIFIED: {c.name}: {c.detail}"), style="bold yellow")
         return _print_checks(checks)
 
     code = _run(go)
@@ -257,17 +287,25 @@ def _write_report(path: Path, artifact: Path, d, checks) -> None:
         "",
         f"Artifact `{artifact}`, spec sha256 `{d.spec.sha256}`, horizon N_p = {d.N}.",
         "",
-        "| check | reference | result | margin | how it was checked | detail |",
-        "|---|---|---|---|---|---|",
+        "| check | reference | result | margin | evidence | how it was checked | detail |",
+        "|---|---|---|---|---|---|---|",
     ]
     for c in checks:
         res = "PASS" if c.passed else "**FAIL**"
         lines.append(
-            f"| {c.name} | {c.reference} | {res} | {c.margin:.4g} | {c.method} | {c.detail} |"
+            f"| {c.name} | {c.reference} | {res} | {c.margin:.4g} | {c.evidence} | {c.method} "
+            f"| {c.detail} |"
         )
+    from .verification import EVIDENCE
+
+    counts = {e: sum(c.evidence == e for c in checks) for e in EVIDENCE}
     lines += [
         "",
-        "A check marked *sampled* is evidence from the stated number of points, not a proof.",
+        "Evidence: " + ", ".join(f"{k} {v}" for k, v in counts.items()) + ".",
+        "",
+        "*certified*: a sound bound over the whole set (outward-rounded interval arithmetic "
+        "over a partition covering it). *sampled*: evidence from the stated number of points, "
+        "not a proof.",
     ]
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 

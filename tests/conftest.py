@@ -68,6 +68,16 @@ def reference():
     return load_design(ARTIFACT)
 
 
+@pytest.fixture(scope="session")
+def pendulum():
+    """The pendulum of ``configs/pendulum.yaml``: (spec, plant, design, design log)."""
+    from rnmpct_cli.pipeline import design_all
+
+    spec = load_spec(CONFIGS / "pendulum.yaml")
+    design, log = design_all(spec)
+    return spec, build_plant(spec), design, log
+
+
 def four_tank_steady_state(y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Hand-derived equilibrium of the four-tank ODE for steady levels (h1, h2) = y.
 

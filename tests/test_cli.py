@@ -32,18 +32,31 @@ def test_design_all_reproduces_the_reference_artifact(designed) -> None:
     assert res.returncode == 0 and "no difference" in res.stdout
 
 
-def test_verify_and_report(designed, tmp_path) -> None:
+def test_verify_certifies_the_reference_and_strict_refuses_sampled_only(designed, tmp_path):
+    """The four-tank reference design is certified: under --strict no check may rest on
+    samples, and the certificate names how each was obtained."""
     report = tmp_path / "cert.md"
-    res = rnmpct(
-        "verify", str(designed), "--spec", str(CONFIGS / "four_tank.yaml"), "--report", str(report)
-    )
-    assert res.returncode == 0, res.stderr
+    spec = str(CONFIGS / "four_tank.yaml")
+    res = rnmpct("verify", str(designed), "--spec", spec, "--strict", "--report", str(report))
+    assert res.returncode == 0, res.stdout + res.stderr
     text = report.read_text()
-    assert "ass5.5_invariance" in text and "| PASS |" in text
-    # --strict refuses what rests on sampling only
-    res = rnmpct("verify", str(designed), "--strict")
+    rows = {ln.split("|")[1].strip(): ln for ln in text.splitlines() if ln.startswith("| ")}
+    for name in (
+        "ass1.lipschitz_upper_bound",
+        "ass5.5_invariance",
+        "ass5.lyapunov_decrease",
+        "ass7.setpoints_admissible",
+        "ass5.2_omega_in_Z",
+        "ass3.steady_state_jacobian",
+    ):
+        assert "| PASS | " in rows[name] and "| certified |" in rows[name], rows[name]
+    assert "sampled 0." in text
+    # the quick sampled verification passes, but --strict refuses what rests on sampling
+    res = rnmpct("verify", str(designed), "--no-certify")
+    assert res.returncode == 0, res.stderr
+    res = rnmpct("verify", str(designed), "--no-certify", "--strict")
     assert res.returncode == 1
-    assert "FAILED" in res.stderr
+    assert "FAILED" in res.stderr and "ass5.5_invariance" in res.stderr
 
 
 def test_inspect_shows_every_group(designed) -> None:

@@ -14,12 +14,13 @@ from rnmpct_cli.spec import load_spec
 from rnmpct_cli.verification import verify_design
 
 
-@pytest.fixture(scope="module")
-def pendulum():
-    spec = load_spec(CONFIGS / "pendulum.yaml")
-    plant = build_plant(spec)
-    design, log = design_all(spec)
-    return spec, plant, design, log
+def _assert_certified(design, plant) -> None:
+    """Certified verification leaves nothing resting on samples: every check passes and is
+    exact, by construction or certified (interval bounds over the whole set)."""
+    checks = verify_design(design, plant, certify=True, time_budget_s=120.0)
+    assert [c.name for c in checks if not c.passed] == []
+    assert [c.name for c in checks if c.evidence == "sampled"] == []
+    assert sum(c.evidence == "certified" for c in checks) == 9
 
 
 def test_pendulum_designs_and_verifies(pendulum) -> None:
@@ -28,6 +29,7 @@ def test_pendulum_designs_and_verifies(pendulum) -> None:
     failed = [c.name for c in verify_design(design, plant) if not c.passed]
     assert failed == []
     assert design.level.rho > 0
+    _assert_certified(design, plant)
     # the damping enters multiplied by omega: at rest it has no effect, so the L_w column
     # of theta is zero and that of omega is bounded by |dF/dw| ~ Ts b0/(m l^2) * max|omega|
     lw = design.lipschitz.L_w
@@ -74,6 +76,7 @@ def test_cstr_designs_and_verifies() -> None:
     design, log = design_all(spec)
     assert log[-1].endswith("all checks pass")
     assert [c.name for c in verify_design(design, plant) if not c.passed] == []
+    _assert_certified(design, plant)
     # the steady state of the closed form is a fixed point of the discrete map
     V = design.setpoints.polytope.vertices
     ss = steady_state(plant, V)

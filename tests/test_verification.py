@@ -67,3 +67,53 @@ def test_paper_config_is_flagged_by_name(cheap_spec) -> None:
     assert {"lmi.lyapunov_decrease", "ass5.lyapunov_decrease"} <= failed
     assert "failed" in log[-1]
     assert d.level.rho == pytest.approx(0.1273)
+
+
+# --- certified verification (on the pendulum: seconds, not minutes) ------------------------
+
+
+def _certified(design, plant) -> dict:
+    checks = verify_design(design, plant, certify=True, time_budget_s=120.0)
+    return {c.name: c for c in checks}
+
+
+def test_certified_lipschitz_check_catches_a_table_below_an_attained_value(pendulum) -> None:
+    _, plant, design, _ = pendulum
+    lt = design.lipschitz
+    bad = replace(lt, L_x=0.9 * lt.L_x, L_v=0.9 * lt.L_v, L_w=0.9 * lt.L_w)
+    c = _certified(replace(design, lipschitz=bad), plant)["ass1.lipschitz_upper_bound"]
+    assert not c.passed and c.evidence == "certified"
+    assert "not an upper bound" in c.detail
+
+
+def test_without_closed_form_the_sampled_checks_are_flagged_not_certified(pendulum) -> None:
+    _, plant, design, _ = pendulum
+    checks = _certified(design, replace(plant, closed_form=None))
+    open_ = {n for n, c in checks.items() if "NOT CERTIFIED" in c.detail}
+    assert open_ == {
+        "ass3.steady_state_jacobian",
+        "lmi.contraction",
+        "lmi.lyapunov_decrease",
+        "ass5.2_omega_in_Z",
+        "ass5.3_xf_in_Z",
+        "ass5.5_invariance",
+        "ass5.lyapunov_decrease",
+        "ass7.setpoints_admissible",
+    }
+    assert all(checks[n].evidence == "sampled" and checks[n].passed for n in open_)
+    # the Lipschitz tables need no closed form
+    assert checks["ass1.lipschitz_upper_bound"].evidence == "certified"
+
+
+def test_too_large_rho_is_not_certified_and_the_certified_level_is_named(pendulum) -> None:
+    _, plant, design, _ = pendulum
+    lv = design.level
+    big = 1.5 * lv.rho
+    level = replace(lv, rho=big, rho_omega=(np.sqrt(big) + lv.inflation) ** 2)
+    checks = _certified(replace(design, level=level), plant)
+    c = checks["ass5.2_omega_in_Z"]
+    assert not c.passed  # the sampled check already fails ...
+    assert "NOT CERTIFIED" in c.detail and "largest certified rho" in c.detail
+    # ... and the certified level it names is below the one asked for, near the design's
+    rho_c = float(c.detail.split("largest certified rho = ")[1].split()[0])
+    assert lv.rho <= rho_c < big
