@@ -2,55 +2,37 @@
 
 Run with ``python benchmarks/bench_certified_lipschitz.py [--rtol 0.01 0.001]``.
 
-``F(h, q, w)`` is one RK4 step (Ts = 15 s) of the quadruple-tank process; ``z = (h, q, w)``
-ranges over the operating box and ``g(z)`` is the flattened 4x8 Jacobian ``dF/dz``. For
-every entry the script reports the certified upper bound of ``sup |g_k|``, the best
-value found, the relative gap, the time and the number of boxes, and checks the bounds
-against 10^5 random points plus the 256 vertices.
+``F(h, q, w)`` is one RK4 step (Ts = 15 s) of the quadruple-tank process of
+``configs/four_tank.yaml``; ``z = (h, q, w)`` ranges over the spec's box X × U × W and
+``g(z)`` is the flattened 4x8 Jacobian ``dF/dz``. For every entry the script reports the
+certified upper bound of ``sup |g_k|``, the best value found, the relative gap, the time and
+the number of boxes, and checks the bounds against 10^5 random points plus the 256 vertices.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from rnmpct_cli.branch_and_bound import AbsSupBound, certified_abs_sup
+from rnmpct_cli.lipschitz import domain_box, jacobian_blocks
+from rnmpct_cli.plant import build_plant
+from rnmpct_cli.spec import load_spec
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def four_tank_jacobian(ts: float = 15.0) -> tuple[ca.Function, np.ndarray, np.ndarray]:
-    """z = (h1..h4, qa, qb, w1, w2) (8,) -> flattened (column-major) 4x8 Jacobian (32,)."""
-    s_area = 0.06
-    a1, a2, a3, a4 = 1.31e-4, 1.51e-4, 9.27e-5, 8.82e-5
-    grav, ga, gb = 9.81, 0.3, 0.4
-    z = ca.SX.sym("z", 8)
-    q = z[4:6]
-    w = z[6:8]
-
-    def f(h: ca.SX) -> ca.SX:
-        return ca.vertcat(
-            -a1 / s_area * ca.sqrt(2 * grav * h[0])
-            + a3 / s_area * ca.sqrt(2 * grav * h[2])
-            + (ga + w[0]) / (3600 * s_area) * q[0],
-            -a2 / s_area * ca.sqrt(2 * grav * h[1])
-            + a4 / s_area * ca.sqrt(2 * grav * h[3])
-            + (gb + w[1]) / (3600 * s_area) * q[1],
-            -a3 / s_area * ca.sqrt(2 * grav * h[2]) + (1 - (gb + w[1])) / (3600 * s_area) * q[1],
-            -a4 / s_area * ca.sqrt(2 * grav * h[3]) + (1 - (ga + w[0])) / (3600 * s_area) * q[0],
-        )
-
-    h = z[0:4]
-    k1 = f(h)
-    k2 = f(h + ts / 2 * k1)
-    k3 = f(h + ts / 2 * k2)
-    k4 = f(h + ts * k3)
-    h_next = h + ts / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    jac = ca.reshape(ca.jacobian(h_next, z), 32, 1)
-    lo = np.array([0.2, 0.2, 0.2, 0.2, 0.0, 0.0, -0.005, -0.005])
-    hi = np.array([1.36, 1.36, 1.30, 1.30, 3.26, 4.0, 0.005, 0.005])
-    return ca.Function("four_tank_jac", [z], [ca.densify(jac)]), lo, hi
+def four_tank_jacobian() -> tuple[ca.Function, np.ndarray, np.ndarray]:
+    """z = (h1..h4, qa, qb, w1, w2) -> flattened 4x8 Jacobian dF/dz of the spec's RK4 step
+    (``configs/four_tank.yaml``; K = 0, so the blocks are f_x, f_u, f_w) and its box."""
+    plant = build_plant(load_spec(ROOT / "configs" / "four_tank.yaml"))
+    fun, _ = jacobian_blocks(plant, np.zeros((plant.m, plant.n)))
+    lo, hi = domain_box(plant)
+    return fun, lo, hi
 
 
 def sampled_max(fun: ca.Function, lo: np.ndarray, hi: np.ndarray, n: int, seed: int) -> np.ndarray:
