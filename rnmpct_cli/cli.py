@@ -188,6 +188,12 @@ def design_all_cmd(
         plant = build_plant(s)
         checks = verify_design(d, plant)
         code = _print_checks(checks)
+        n_sampled = sum(c.evidence == "sampled" for c in checks)
+        if n_sampled:
+            out.print(
+                f"{n_sampled} of these rest on samples: `rnmpct verify {output}` certifies "
+                "them (interval branch and bound, about a minute on the four-tank)"
+            )
         if code:
             from .diagnostics import diagnose
 
