@@ -2832,6 +2832,11 @@ def certify_design(
         if here is not None
         else "analytic"
     )
+    skipped = (
+        ""
+        if room_ok
+        else "; not attempted: Y_t admissibility or the room of Ass. 5.2/5.3 is not certified"
+    )
     conds = (
         ConditionResult(
             "admissibility",
@@ -2863,7 +2868,7 @@ def certify_design(
             bool(inv_ok),
             inv_m,
             why_dir if inv_a < 0 else "analytic",
-            f"analytic margin {inv_a:.4g}; sqrt(rho) - max ||phi||_P",
+            f"analytic margin {inv_a:.4g}; sqrt(rho) - max ||phi||_P" + skipped,
         ),
         ConditionResult(
             "lyap_decrease",
@@ -2871,7 +2876,7 @@ def certify_design(
             bool(dec_ok),
             dec_m,
             why_dir if dec_a < 0 else "analytic",
-            f"analytic margin {dec_a:.4g}; -max (dV_f + l)/V_f",
+            f"analytic margin {dec_a:.4g}; -max (dV_f + l)/V_f" + skipped,
         ),
     )
     n_boxes = adm.n_boxes + linear.n_boxes + rem.n_boxes + sum(r.n_boxes for r in runs)

@@ -625,5 +625,5 @@ def certified_checks(
                 )
             )
         else:
-            put(_not_certified(old, f"{cert.status}{rho_note}"))
+            put(_not_certified(old, f"{cd.method}: {cd.detail}{rho_note}"))
     return out
