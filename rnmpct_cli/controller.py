@@ -3,9 +3,10 @@
 DESIGN.md, "The online problem" (paper section 3, problem P_Np(x, y_t)). Decision
 variables are the corrections ``v_0 .. v_{N_p-1}`` of the prestabilised law
 ``u = π(y_s, x, v) = K (x − x_s) + v`` and the artificial steady output ``y_s``; for the
-solver's sake the predicted states ``x̂_1 .. x̂_N`` are also variables (multiple shooting,
-the default; ``shooting="single"`` eliminates them) and, when the spec gives no closed form
-of ``g_x, g_u``, so are ``x_s, u_s`` with the steady-state equalities. The NLP
+solver's sake the predicted states ``x̂_1 .. x̂_N`` can also be variables
+(``shooting="multiple"``; the default, single shooting, eliminates them) and, when the spec
+gives no closed form of ``g_x, g_u``, so are ``x_s, u_s`` with the steady-state equalities.
+The NLP
 
     min   Σ_{j<N} ‖x̂_j − x_s‖²_Q + ‖v_j − u_s‖²_R + ‖x̂_N − x_s‖²_P + ‖y_s − y_t‖²_T
     s.t.  x̂_0 = x,   x̂_{j+1} = f(x̂_j, K (x̂_j − x_s) + v_j, 0),              j = 0..N−1
@@ -29,11 +30,14 @@ Solver: by default ``sqpmethod`` with qpOASES and the exact Hessian of the Lagra
 warm-started from the shifted previous solution, primal (``x0``) and dual (``lam_x0``,
 ``lam_g0``). ``solver="ipopt"`` is the documented alternative (primal warm start only).
 The solver and an independent check are wrapped in one CasADi function so that a step
-costs a single call from Python. The check re-simulates the nominal prediction from ``x``
-with the returned ``v`` and ``y_s`` (a rollout of ``plant.f`` separate from the NLP's
-expressions, not the solver's shooting states) and evaluates every constraint above; a
-point is accepted only when ``solver.stats()['success']`` holds AND its largest violation
-is at most ``violation_tol``.
+costs a single call from Python, evaluated in place on numpy arrays (:class:`InPlace`);
+the Hessian of the Lagrangian and the Jacobians, which the solvers evaluate every
+iteration, are generated once and compiled to C (``compile``, cached on disk). The check
+re-simulates the nominal prediction from ``x`` with the returned ``v`` and ``y_s`` (a
+rollout of ``plant.f`` separate from the NLP's expressions, not the solver's shooting
+states) and evaluates every constraint above; a point is accepted only when
+``solver.stats()['success']`` holds AND its largest violation is at most
+``violation_tol``.
 
 Fallback (Lemma 1, recursive feasibility): when the solve fails or is rejected, the
 controller applies the shifted previous plan ``(v_1, …, v_{N_p−1}, v_f(y_s))`` with
@@ -60,6 +64,7 @@ import casadi as ca
 import numpy as np
 from scipy.optimize import minimize
 
+from . import jit
 from .pipeline import Design, require
 from .plant import Plant, build_plant, steady_state
 
@@ -94,12 +99,19 @@ class ControllerOptions:
         exact Hessian) or another CasADi conic plugin (e.g. ``"qrqp"``).
     qpsol_options : extra options of the QP solver.
     shooting : ``"multiple"`` (x̂_1..x̂_N are variables), ``"single"`` (x̂ eliminated) or
-        ``"auto"`` (default): multiple for N_p ≤ 4, single beyond. With the dense qpOASES
-        both cost the same at N_p = 4 on the case study and multiple shooting is the more
-        robust from a poor initial guess; the N·n extra variables make the dense QP slower
-        for longer horizons (measured: N_p = 8 1.1 vs 0.8 ms, N_p = 16 8 vs 2.6 ms).
+        ``"auto"`` (default): single. The N·n extra variables of multiple shooting make
+        the dense QP of qpOASES, the larger part of a step once the derivatives are
+        compiled, slower at every N_p (``benchmarks/bench_controller.py``, median step:
+        N_p = 4 0.24 vs 0.17 ms, N_p = 16 3.5 vs 1.1 ms). Cold starts go to IPOPT, and
+        single shooting lost none of them: on 1160 cold starts (random states in X, two
+        designs) both formulations solved exactly the same ones.
     max_iter : iteration limit of the solver.
-    tol : ``tol_pr`` and ``tol_du`` of ``sqpmethod`` (``tol`` of IPOPT).
+    tol : ``tol`` of IPOPT, and of ``sqpmethod`` where ``tol_pr`` / ``tol_du`` is None.
+    tol_pr : primal tolerance of ``sqpmethod`` (largest constraint violation at
+        convergence). 1e-7, ten times below ``violation_tol``, so that a converged point
+        passes the independent check; tighter only costs a second QP (four-tank: 2.24 QPs
+        per step at 1e-9, 1.51 at 1e-7, closed loop changed by < 1e-7).
+    tol_du : dual (stationarity) tolerance of ``sqpmethod``.
     violation_tol : largest accepted constraint violation of a returned point, in the
         units of each constraint (states, inputs, the V_f level, the rows of A y ≤ b).
     shift_warm_start : warm start from the shifted previous solution (True) or from the
@@ -112,6 +124,16 @@ class ControllerOptions:
         costs this many iterations per sample until it enters it).
     convexify : ``convexify_strategy`` of ``sqpmethod``: ``"none"`` (default),
         ``"regularize"``, ``"eigen-clip"`` or ``"eigen-reflect"``.
+    compile : compile the derivative functions the solvers evaluate every iteration
+        (Hessian of the Lagrangian, Jacobians) to C, cached on disk by
+        :func:`rnmpct_cli.jit.compiled`: bit-for-bit the same values, about 6 times
+        faster. Without a C compiler the uncompiled functions are used (the controller's
+        ``compiled`` attribute says which).
+    compile_limit : largest number of instructions of those functions that is compiled.
+        Compiling takes longer than linearly in their size (four-tank, gcc -O1: 22k
+        instructions (N_p = 4, single shooting) 2.4 s, 69k (N_p = 8) 11 s, 234k
+        (N_p = 16) 23 s, 860k (N_p = 32) 200 s), once per machine thanks to the cache;
+        beyond the limit the uncompiled functions are used.
     """
 
     solver: str = "sqpmethod"
@@ -120,11 +142,15 @@ class ControllerOptions:
     shooting: str = "auto"
     max_iter: int = 50
     tol: float = 1e-9
+    tol_pr: float | None = 1e-7
+    tol_du: float | None = 1e-6
     violation_tol: float = 1e-6
     shift_warm_start: bool = True
     rescue_with_ipopt: bool = True
     rescue_max_iter: int = 40
     convexify: str = "none"
+    compile: bool = True
+    compile_limit: int = 40_000
 
 
 @dataclass(frozen=True, eq=False)
@@ -139,7 +165,9 @@ class StepResult:
     x_pred : (N_p+1, n) its nominal prediction ``x̂_0 = x, …, x̂_N`` (re-simulated with
         ``f(·, ·, 0)``, not the solver's shooting states).
     status : :class:`SolveStatus`.
-    iterations : solver iterations of this step (0 when no solve ran).
+    iterations : solver iterations of this step (0 when no solve ran; a repeated IPOPT
+        cold start, looked up rather than solved again, reports those of the solve it
+        repeats).
     solve_time : wall-clock seconds of the solver call(s) of this step (incl. the check).
     max_violation : largest violation of the constraints of P_Np by the applied plan at
         this ``x`` (≤ 0: strictly feasible); ``inf`` for a safe action without a plan.
@@ -194,6 +222,51 @@ class _Solve:
 class _Timing:
     solve: list[float] = field(default_factory=list)
     step: list[float] = field(default_factory=list)
+
+
+class InPlace:
+    """A CasADi function evaluated in place on preallocated numpy arrays.
+
+    Calling a CasADi function from Python converts every numpy argument to a DM and every
+    result back, about 20 µs per argument here (more than a warm-started SQP step spends
+    in its Hessian); ``Function.buffer()`` evaluates on the arrays' memory directly
+    (< 1 µs): write ``ins[i]``, call, read ``outs[j]``. Arrays are the inputs' and
+    outputs' entries in column-major order; a function with a structurally sparse input or
+    output is called the ordinary way instead. The values are bit-for-bit those of
+    ``fun(...)``. The buffer holds its own memory of ``fun``.
+    """
+
+    def __init__(self, fun: ca.Function) -> None:
+        self.fun = fun
+        self.ins = [np.zeros(fun.numel_in(i)) for i in range(fun.n_in())]
+        self.outs = [np.zeros(fun.numel_out(i)) for i in range(fun.n_out())]
+        dense = all(fun.sparsity_in(i).is_dense() for i in range(fun.n_in())) and all(
+            fun.sparsity_out(i).is_dense() for i in range(fun.n_out())
+        )
+        self._buf: Any = None
+        if dense:
+            self._buf, self._eval = fun.buffer()
+            for i, a in enumerate(self.ins):
+                self._buf.set_arg(i, memoryview(a))
+            for i, a in enumerate(self.outs):
+                self._buf.set_res(i, memoryview(a))
+
+    def name(self) -> str:
+        return self.fun.name()
+
+    def __call__(self) -> None:
+        """Evaluate ``outs = fun(ins)``; raises RuntimeError when the evaluation fails."""
+        if self._buf is None:
+            res = self.fun.call(self.ins)
+            for a, r in zip(self.outs, res, strict=True):
+                a[:] = np.asarray(r, dtype=float).reshape(-1, order="F")
+            return
+        self._eval()
+        if self._buf.ret():
+            raise RuntimeError(f"{self.fun.name()}: evaluation failed")
+
+    def stats(self) -> dict[str, Any]:
+        return self._buf.stats() if self._buf is not None else self.fun.stats()
 
 
 @contextlib.contextmanager
@@ -312,22 +385,20 @@ class TrackingMPC:
         self.b = np.asarray(poly.b, dtype=float)
         self.vertices = np.asarray(poly.vertices, dtype=float)
         self.closed_form = self.plant.closed_form is not None
-        self.multiple = o.shooting == "multiple" or (o.shooting == "auto" and self.N <= 4)
+        self.multiple = o.shooting == "multiple"
         self.fail_at = {int(k) for k in fail_at}
         self.timing = _Timing()
         self._called: set[str] = set()
+        self._memo: dict[bytes, tuple[np.ndarray, bool, int, str]] = {}
         self._build_check()
         self._build_nlp()
-        self._derivatives: dict[str, ca.Function] = {}
-        if o.solver == "sqpmethod":  # generated once, reused by every fresh solver instance
-            proto = self._make_solver("sqpmethod")
-            self._derivatives = {
-                "hess_lag": proto.get_function("nlp_hess_l"),
-                "jac_fg": proto.get_function("nlp_jac_fg"),
-            }
+        self._derivatives: dict[str, dict[str, ca.Function]] = {"sqpmethod": {}, "ipopt": {}}
+        self.compiled = False
+        """True when the solvers evaluate compiled derivative functions."""
+        self._build_derivatives()
         self.solver: ca.Function
-        self._fun: ca.Function
-        self._fun_ipopt: ca.Function | None = None
+        self._fun: InPlace
+        self._fun_ipopt: InPlace | None = None
         self.reset()
 
     # ------------------------------------------------------------------ construction
@@ -383,6 +454,7 @@ class TrackingMPC:
             ["x", "v", "y_s", "x_s", "u_s", "y_t"],
             ["violation", "cost", "u0", "x_pred"],
         )
+        self._check_np = InPlace(self._check)
 
     def _build_nlp(self) -> None:
         n, m, p, N = self.n, self.m, self.p, self.N
@@ -470,6 +542,40 @@ class TrackingMPC:
         self._lbg, self._ubg = np.concatenate(lbg), np.concatenate(ubg)
         self._nlp = {"x": z, "p": ca.vertcat(x0, yt), "f": cost, "g": g}
 
+    def _build_derivatives(self) -> None:
+        """The derivative functions of both solvers, generated once (every fresh solver
+        instance of :meth:`reset` reuses them).
+
+        ``sqpmethod`` evaluates the Hessian of the Lagrangian and ``jac_fg`` (f, ∇f, g,
+        ∂g/∂z); with ``options.compile`` these two are compiled to C
+        (:func:`rnmpct_cli.jit.compiled`) when they have at most ``compile_limit``
+        instructions. IPOPT is given thin wrappers of the same two
+        functions (the upper triangle of the Hessian, ``(g, ∂g/∂z)`` and ``(f, ∇f)``), so
+        one library serves both solvers and compiling costs one set of functions."""
+        proto = self._make_solver("sqpmethod")
+        hess, jac = proto.get_function("nlp_hess_l"), proto.get_function("nlp_jac_fg")
+        size = hess.n_instructions() + jac.n_instructions()
+        if self.options.compile and size <= self.options.compile_limit:
+            fast = jit.compiled([hess, jac])
+            if fast is not None:
+                hess, jac = fast
+                self.compiled = True
+        self._derivatives["sqpmethod"] = {"hess_lag": hess, "jac_fg": jac}
+        z, p = ca.MX.sym("x", self.nz), ca.MX.sym("p", self.n + self.p)
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", self.ng)
+        f, grad_f, g, jac_g = jac(z, p)
+        self._derivatives["ipopt"] = {
+            "hess_lag": ca.Function(
+                "nlp_hess_l",
+                [z, p, lam_f, lam_g],
+                [ca.triu(hess(z, p, lam_f, lam_g))],
+                ["x", "p", "lam_f", "lam_g"],
+                ["triu_hess_gamma_x_x"],
+            ),
+            "jac_g": ca.Function("nlp_jac_g", [z, p], [g, jac_g], ["x", "p"], ["g", "jac_g_x"]),
+            "grad_f": ca.Function("nlp_grad_f", [z, p], [f, grad_f], ["x", "p"], ["f", "grad_f_x"]),
+        }
+
     def _make_solver(self, which: str) -> ca.Function:
         o = self.options
         if which == "ipopt":
@@ -482,7 +588,14 @@ class TrackingMPC:
                     "sb": "yes",
                     "tol": o.tol,
                     "max_iter": o.rescue_max_iter,
+                    # IPOPT's heuristics for a probably infeasible problem (an earlier and
+                    # more demanding restoration phase): a cold start outside the feasible
+                    # region ends with Infeasible_Problem_Detected after ~26 iterations
+                    # instead of running out of its 40 (four-tank x0: 14 -> 10 ms). On 1160
+                    # cold starts of two designs it never changed a successful solve.
+                    "expect_infeasible_problem": "yes",
                 },
+                **self._derivatives["ipopt"],
             }
             return ca.nlpsol("rnmpct_ipopt", "ipopt", self._nlp, opts)
         qp_opts: dict[str, Any] = {"error_on_fail": False}
@@ -501,17 +614,18 @@ class TrackingMPC:
             "error_on_fail": False,
             "show_eval_warnings": False,  # NaN in a trial point (e.g. sqrt(h < 0)): a failed step
             "max_iter": o.max_iter,
-            "tol_pr": o.tol,
-            "tol_du": o.tol,
+            "tol_pr": o.tol if o.tol_pr is None else o.tol_pr,
+            "tol_du": o.tol if o.tol_du is None else o.tol_du,
         }
         if o.convexify != "none":
             opts["convexify_strategy"] = o.convexify
-        opts.update(self._derivatives)
+        opts.update(self._derivatives["sqpmethod"])
         with _quiet_stdout():
             return ca.nlpsol("rnmpct_sqp", "sqpmethod", self._nlp, opts)
 
-    def _wrap(self, solver: ca.Function) -> ca.Function:
-        """One function: (guess, lam_x0, lam_g0, x, y_t) -> solution, duals and the check."""
+    def _wrap(self, solver: ca.Function) -> InPlace:
+        """One function: (guess, lam_x0, lam_g0, x, y_t) -> solution, duals and the check,
+        with its evaluation buffer."""
         n, m, p, N, nz, ng = self.n, self.m, self.p, self.N, self.nz, self.ng
         inp = ca.MX.sym("in", 2 * nz + ng + n + p)
         z0 = inp[:nz]
@@ -539,7 +653,7 @@ class TrackingMPC:
         viol, cost, u0, xp = self._check(x, v, ys, xs, us, yt)
         out = ca.vertcat(z, sol["lam_x"], sol["lam_g"], xs, us, viol, cost, u0, ca.vec(xp))
         self._out_size = nz + nz + ng + n + m + 1 + 1 + m + (N + 1) * n
-        return ca.Function(f"{solver.name()}_step", [inp], [out])
+        return InPlace(ca.Function(f"{solver.name()}_step", [inp], [out]))
 
     # ------------------------------------------------------------------ state
 
@@ -559,6 +673,7 @@ class TrackingMPC:
             self._called.discard(self._fun.name())
             if self.options.solver == "ipopt":
                 self._fun_ipopt = self._fun
+                self._memo.clear()
         self._plan: _Plan | None = None
         self._z: np.ndarray | None = None
         self._lam_x: np.ndarray | None = None
@@ -627,10 +742,14 @@ class TrackingMPC:
         u_s: np.ndarray,
         y_t: np.ndarray,
     ) -> tuple[float, float, np.ndarray, np.ndarray]:
-        out = self._check(x, np.asarray(v, dtype=float).T, y_s, x_s, u_s, y_t)
-        xp = np.asarray(out[3], dtype=float).T
-        viol, cost = float(out[0]), float(out[1])
-        u0 = np.asarray(out[2], dtype=float).reshape(-1)
+        chk = self._check_np  # v (N, m) row by row is the (m, N) input column by column
+        vals = (x, np.asarray(v, dtype=float).reshape(-1), y_s, x_s, u_s, y_t)
+        for a, val in zip(chk.ins, vals, strict=True):
+            a[:] = val
+        chk()
+        viol, cost = float(chk.outs[0][0]), float(chk.outs[1][0])
+        u0 = chk.outs[2].copy()
+        xp = chk.outs[3].reshape(self.N + 1, self.n).copy()
         finite = np.isfinite(xp).all() and np.isfinite(v).all() and np.isfinite(u0).all()
         if not (finite and np.isfinite(viol)):
             viol = float("inf")
@@ -642,10 +761,11 @@ class TrackingMPC:
 
     # ------------------------------------------------------------------ warm starts
 
-    def _ipopt(self) -> ca.Function:
+    def _ipopt(self) -> InPlace:
         """The wrapped IPOPT solver (built on first use)."""
         if self._fun_ipopt is None:
             self._fun_ipopt = self._wrap(self._make_solver("ipopt"))
+            self._memo.clear()
         return self._fun_ipopt
 
     def _pack(self, v: np.ndarray, xh: np.ndarray, p: _Plan) -> np.ndarray:
@@ -709,7 +829,7 @@ class TrackingMPC:
 
     def _call(
         self,
-        fun: ca.Function,
+        fun: InPlace,
         z0: np.ndarray,
         lx: np.ndarray,
         lg: np.ndarray,
@@ -718,20 +838,39 @@ class TrackingMPC:
     ) -> _Solve:
         """One wrapped solver call; never raises."""
         nz, ng, n, m, N = self.nz, self.ng, self.n, self.m, self.N
-        arg = np.concatenate([z0, lx, lg, x, y_t])
+        arg = fun.ins[0]
+        arg[:nz] = z0
+        arg[nz : 2 * nz] = lx
+        arg[2 * nz : 2 * nz + ng] = lg
+        arg[2 * nz + ng : 2 * nz + ng + n] = x
+        arg[2 * nz + ng + n :] = y_t
         first = fun.name() not in self._called
+        # IPOPT keeps nothing from one call to the next, so the same input gives the
+        # same output, bit for bit: a repeated cold start (every run of a sweep begins at
+        # the same x0 and y_t) is looked up instead of solved again. sqpmethod is not
+        # memoised (its qpOASES hot start depends on the previous QP).
+        key = arg.tobytes() if fun is self._fun_ipopt else None
         t0 = time.perf_counter()
         try:
-            if first:  # qpOASES prints its banner when its first QP object is created
-                self._called.add(fun.name())
-                with _quiet_stdout():
-                    out = np.array(fun(arg).nonzeros())
+            if key is not None and key in self._memo:
+                out, success, iters, message = self._memo[key]
+                out = out.copy()
             else:
-                out = np.array(fun(arg).nonzeros())
-            st = fun.stats()
-            success = bool(st.get("success", False))
-            iters = int(st.get("iter_count", 0))
-            message = str(st.get("return_status", ""))
+                if first:  # qpOASES prints its banner when its first QP object is created
+                    self._called.add(fun.name())
+                    with _quiet_stdout():
+                        fun()
+                else:
+                    fun()
+                out = fun.outs[0].copy()
+                st = fun.stats()
+                success = bool(st.get("success", False))
+                iters = int(st.get("iter_count", 0))
+                message = str(st.get("return_status", ""))
+                if key is not None:
+                    if len(self._memo) >= 16:  # bounded: drop the oldest entry
+                        del self._memo[next(iter(self._memo))]
+                    self._memo[key] = (out.copy(), success, iters, message)
         except Exception as exc:  # a solver or CasADi error: a failed solve
             dt = time.perf_counter() - t0
             empty = np.zeros(0)

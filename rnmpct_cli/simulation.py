@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from .controller import SolveStatus, TrackingMPC, project_to_polytope
+from .controller import InPlace, SolveStatus, TrackingMPC, project_to_polytope
 from .pipeline import Design, SetpointDesign, steady_margins
 from .plant import Plant, build_plant
 from .setpoints import inner_polytope, shrink
@@ -280,6 +280,10 @@ def simulate(
     st = np.zeros(T)
     it = np.zeros(T, dtype=np.int64)
     X[0] = np.asarray(x0, dtype=float).reshape(-1)
+    # the plant evaluated in place (InPlace): no numpy <-> DM conversions, same values
+    h_eval, f_eval = InPlace(plant.h), InPlace(plant.f)
+    (hx, hu), (hy,) = h_eval.ins, h_eval.outs
+    (fx, fu, fw), (fn,) = f_eval.ins, f_eval.outs
     for k in range(T):
         res = ctrl.step(X[k], y_t[k])
         U[k] = res.u
@@ -287,8 +291,13 @@ def simulate(
         status[k] = int(res.status)
         st[k] = res.solve_time
         it[k] = res.iterations
-        Y[k] = np.asarray(plant.h(X[k], U[k]), dtype=float).reshape(-1)
-        X[k + 1] = np.asarray(plant.f(X[k], U[k], w[k]), dtype=float).reshape(-1)
+        hx[:] = fx[:] = X[k]
+        hu[:] = fu[:] = U[k]
+        fw[:] = w[k]
+        h_eval()
+        f_eval()
+        Y[k] = hy
+        X[k + 1] = fn
     return RunResult(X, U, Y, YS, y_t, w.copy(), status, st, it, name)
 
 
@@ -361,7 +370,7 @@ def run_sweep(
         or a :class:`Design` (pickled to the workers; scattered once to a dask cluster).
     scenarios : the runs.
     workers : number of local worker processes (``workers <= 1``: run in this process).
-        With ``scheduler``, only the chunking (``2 × workers`` tasks) depends on it.
+        With ``scheduler``, only the chunking (``8 × workers`` tasks) depends on it.
     progress : called with the number of runs finished, as chunks complete.
     scheduler : a dask.distributed scheduler address (e.g. ``"tcp://127.0.0.1:8786"``) or
         a ``dask.distributed.Client``; then the tasks run on that cluster (dask is
@@ -369,7 +378,7 @@ def run_sweep(
 
     Notes
     -----
-    The scenarios are cut into at most ``2 × workers`` contiguous chunks (tasks). Local
+    The scenarios are cut into at most ``8 × workers`` contiguous chunks (tasks). Local
     workers are ``spawn``-ed processes (no inherited threads or CasADi state); each builds
     its controller once (pool initializer, cached per process and thread by the design's
     fingerprint) and runs every chunk it is given. The dask path runs the same

@@ -31,7 +31,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import casadi as ca
-import cvxpy as cp
 import numpy as np
 from scipy.optimize import minimize
 
@@ -147,6 +146,8 @@ def _solve_scaled_lmi(
     fallback: bool,
 ) -> tuple[np.ndarray, np.ndarray, str]:
     """The LMIs with unit margins; returns ``W``, ``Y`` and the solver status."""
+    import cvxpy as cp  # here, not at module level: 0.4 s that the online controller never needs
+
     N, n, m = B.shape
     Qh, Rh = _sqrtm_psd(Q), _sqrtm_psd(R)
     W = cp.Variable((n, n), symmetric=True)

@@ -297,3 +297,43 @@ def test_options_are_validated(case) -> None:
         TrackingMPC(design, plant, ControllerOptions(solver="snopt"))
     with pytest.raises(ValueError, match="shooting"):
         TrackingMPC(design, plant, ControllerOptions(shooting="collocation"))
+
+
+def test_compiled_derivatives_change_no_bit_of_the_closed_loop(case) -> None:
+    """The derivative functions compiled to C (the default, when a C compiler exists)
+    and the uncompiled ones give the very same closed loop, bit for bit."""
+    design, plant = case
+    fast = TrackingMPC(design, plant)
+    slow = TrackingMPC(design, plant, ControllerOptions(compile=False))
+    assert not slow.compiled
+    if not fast.compiled:
+        pytest.skip("no C compiler: nothing compiled")
+    w = np.array([0.005, -0.005])
+    for yt in TARGETS[:2]:
+        xa, ra = _closed_loop(fast, plant, design.spec.scenario.x0, yt, w, 30)
+        xb, rb = _closed_loop(slow, plant, design.spec.scenario.x0, yt, w, 30)
+        assert np.array_equal(np.array(xa), np.array(xb))
+        assert [r.iterations for r in ra] == [r.iterations for r in rb]
+        assert all(
+            np.array_equal(a.v, b.v) and a.status is b.status for a, b in zip(ra, rb, strict=True)
+        )
+
+
+def test_repeated_cold_start_is_the_same_as_a_fresh_one(case) -> None:
+    """A cold start seen before (every run of a sweep begins at the same x0) is looked up;
+    the step is the one a fresh controller computes, iterations and message included."""
+    design, plant = case
+    x, yt = design.spec.scenario.x0, np.array([0.65, 0.65])
+    ctrl = TrackingMPC(design, plant)
+    first = ctrl.step(x, yt)
+    for other in states_to_check(design, plant)[1:]:  # other cold starts in between
+        ctrl.reset()
+        ctrl.step(other, TARGETS[1])
+    ctrl.reset()
+    again = ctrl.step(x, yt)
+    fresh = TrackingMPC(design, plant).step(x, yt)
+    for res in (again, fresh):
+        assert res.status is first.status and res.iterations == first.iterations
+        assert res.message == first.message
+        assert np.array_equal(res.u, first.u) and np.array_equal(res.v, first.v)
+        assert np.array_equal(res.x_pred, first.x_pred) and res.cost == first.cost
