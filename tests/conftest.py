@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rnmpct_cli import paper
 from rnmpct_cli.artifact import load_design
 from rnmpct_cli.plant import Plant, build_plant
 from rnmpct_cli.spec import LipschitzOptions, PlantSpec, load_spec
@@ -16,33 +17,16 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 ARTIFACT = ROOT / "artifacts" / "four_tank.h5"
 
-# The paper's printed values (section 4).
-PAPER_K = np.array([[-0.2117, -1.0663, 1.0632, -2.2400], [-2.9453, 0.3358, -2.9568, 1.5166]])
-PAPER_LX = np.array(
-    [
-        [0.9388, 0.0250, 0.1375, 0.0500],
-        [0.0850, 0.9388, 0.0795, 0.1600],
-        [0.1225, 0.0145, 0.8375, 0.0750],
-        [0.0125, 0.0600, 0.0600, 0.8500],
-    ]
-)
-PAPER_LW = np.array([[0.2400, 0.0125], [0.0088, 0.2638], [0.00006, 0.2675], [0.2450, 0.0125]])
-PAPER_F = np.array(
-    [
-        [0.0019, 0.0022, 0.0025, 0.0028, 0.0032],
-        [0.0020, 0.0025, 0.0031, 0.0036, 0.0041],
-        [0.0020, 0.0021, 0.0022, 0.0023, 0.0025],
-        [0.0019, 0.0019, 0.0020, 0.0020, 0.0021],
-    ]
-).T
-PAPER_R = np.array(
-    [
-        [0, 0.0019, 0.0041, 0.0066, 0.0094],
-        [0, 0.0020, 0.0046, 0.0076, 0.0112],
-        [0, 0.0020, 0.0041, 0.0063, 0.0086],
-        [0, 0.0019, 0.0038, 0.0058, 0.0078],
-    ]
-).T
+# The paper's printed values (section 4), one copy: rnmpct_cli.paper.
+PAPER_K, PAPER_P, PAPER_LX, PAPER_LW = paper.K, paper.P, paper.L_X, paper.L_W
+PAPER_F0, PAPER_F, PAPER_R, PAPER_RHO = paper.F0, paper.F, paper.R, paper.RHO
+
+
+def paper_design(horizon: int | None = None) -> tuple:
+    """The stand-in design from the paper's printed values and its plant."""
+    spec = load_spec(CONFIGS / "four_tank.yaml")
+    plant = build_plant(spec)
+    return paper.paper_design(spec, plant, horizon), plant
 
 
 @pytest.fixture(scope="session")

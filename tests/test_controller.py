@@ -16,10 +16,10 @@ and the stage bounds, the terminal ellipsoid and ``A y_s <= b`` are evaluated he
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import paper_design
 
 from rnmpct_cli.controller import (
     FALLBACK_STATUSES,
@@ -29,53 +29,9 @@ from rnmpct_cli.controller import (
     TrackingMPC,
 )
 from rnmpct_cli.pipeline import Design
-from rnmpct_cli.plant import Plant, build_plant, steady_state
-from rnmpct_cli.simulation import design_from_tables
-from rnmpct_cli.spec import load_spec
+from rnmpct_cli.plant import Plant, steady_state
 
-CONFIG = Path(__file__).resolve().parents[1] / "configs" / "four_tank.yaml"
-
-# the paper's values (section 4)
-PAPER_K = np.array([[-0.2117, -1.0663, 1.0632, -2.2400], [-2.9453, 0.3358, -2.9568, 1.5166]])
-PAPER_P = np.array(
-    [
-        [23.7301, -4.6424, 10.2060, -8.5938],
-        [-4.6425, 8.8324, -4.7139, 3.8709],
-        [10.2060, -4.7139, 12.6887, -7.8934],
-        [-8.5938, 3.8709, -7.8934, 9.4075],
-    ]
-)
-PAPER_LX = np.array(
-    [
-        [0.9388, 0.0250, 0.1375, 0.0500],
-        [0.0850, 0.9388, 0.0795, 0.1600],
-        [0.1225, 0.0145, 0.8375, 0.0750],
-        [0.0125, 0.0600, 0.0600, 0.8500],
-    ]
-)
-PAPER_LW = np.array([[0.2400, 0.0125], [0.0088, 0.2638], [0.00006, 0.2675], [0.2450, 0.0125]])
-PAPER_F0 = np.array([0.0019, 0.0020, 0.0020, 0.0019])
-PAPER_RHO = 0.1273
 TOL = 1e-6
-
-
-def paper_design(horizon: int = 4) -> tuple[Design, Plant]:
-    spec = load_spec(CONFIG)
-    plant = build_plant(spec)
-    design = design_from_tables(
-        spec,
-        plant,
-        PAPER_K,
-        PAPER_P,
-        PAPER_LX,
-        PAPER_LW,
-        PAPER_RHO,
-        np.array([0.35, 0.35]),
-        np.array([0.95, 0.95]),
-        F0=PAPER_F0,
-        horizon=horizon,
-    )
-    return design, plant
 
 
 @pytest.fixture(scope="module")

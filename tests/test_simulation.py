@@ -24,9 +24,7 @@ import casadi as ca
 import cvxpy as cp
 import numpy as np
 import pytest
-
-# the stand-in design of the controller tests (pytest puts tests/ on sys.path)
-from test_controller import PAPER_LW, paper_design
+from conftest import PAPER_LW, paper_design
 
 from rnmpct_cli.controller import SolveStatus, TrackingMPC
 from rnmpct_cli.pipeline import Design

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from conftest import PAPER_K
 
+from rnmpct_cli import paper
 from rnmpct_cli.plant import steady_state
 from rnmpct_cli.terminal import (
     TerminalChecker,
@@ -17,14 +18,8 @@ from rnmpct_cli.terminal import (
     support_widths,
 )
 
-PAPER_P = np.array(
-    [
-        [23.7301, -4.6424, 10.2060, -8.5938],
-        [-4.6424, 8.8324, -4.7139, 3.8709],
-        [10.2060, -4.7139, 12.6887, -7.8934],
-        [-8.5938, 3.8709, -7.8934, 9.4075],
-    ]
-)
+# the paper's P (rnmpct_cli.paper), made symmetric from its upper triangle
+PAPER_P = np.triu(paper.P) + np.triu(paper.P, 1).T
 
 
 @pytest.fixture(scope="module")
