@@ -1,5 +1,5 @@
 """``python -m rnmpct_cli`` runs the command line."""
 
-from .cli import app
+from .cli import main
 
-app()
+main()

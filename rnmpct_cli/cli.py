@@ -515,6 +515,14 @@ def simulate(
     )
 
     def go() -> int:
+        for name, val, low in (
+            ("--steps", steps, 1),
+            ("--w-random", w_random, 0),
+            ("--w-vertices", w_vertices, 0),
+            ("--workers", workers, 0),
+        ):
+            if val is not None and val < low:
+                raise RnmpctError(f"{name}: must be >= {low}, got {val}")
         d = load_design(artifact, spec)
         require(d, "gain", "lipschitz", "tubes", "setpoints", "level")
         s = d.spec
@@ -642,5 +650,29 @@ def _print_runs(d, results, plots: Path | None) -> int:
     return 0
 
 
-def main() -> None:  # pragma: no cover
-    app()
+def main(argv: list[str] | None = None) -> None:
+    """The ``rnmpct`` entry point. A usage error (an unknown option, a value of the wrong type
+    or out of range) becomes one line on stderr naming the option, and exit code 2, like
+    every other user error; ``rnmpct`` alone prints the help."""
+    try:  # recent typer vendors click; older ones use it directly
+        from typer._click import exceptions as cx
+    except ImportError:  # pragma: no cover
+        from click import exceptions as cx  # type: ignore[no-redef]
+
+    try:
+        code = app(args=argv, prog_name="rnmpct", standalone_mode=False)
+    except cx.NoArgsIsHelpError as exc:
+        out.print(exc.ctx.get_help() if exc.ctx is not None else exc.format_message())
+        code = 0
+    except cx.UsageError as exc:
+        where = exc.ctx.command_path if exc.ctx is not None else "rnmpct"
+        msg = " ".join(exc.format_message().split())
+        err.print(
+            Text("error: ", style="bold red") + Text(f"{msg} (see '{where} --help')"),
+            soft_wrap=True,
+        )
+        code = 2
+    except (typer.Abort, KeyboardInterrupt):
+        err.print("aborted")
+        code = 130
+    sys.exit(code if isinstance(code, int) else 0)

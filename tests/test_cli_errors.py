@@ -216,6 +216,46 @@ def test_simulate_rejects_a_perturbation_beyond_its_bound(tmp_path: Path) -> Non
     assert _listing(tmp_path) == []
 
 
+@pytest.mark.parametrize(
+    ("args", "fragments"),
+    [
+        pytest.param(("--steps", "-3"), ["--steps", ">= 1", "-3"], id="steps-negative"),
+        pytest.param(("--w-random", "-1"), ["--w-random", ">= 0"], id="w-random-negative"),
+        pytest.param(("--workers", "abc"), ["--workers", "integer", "--help"], id="workers-type"),
+        pytest.param(("--nope",), ["No such option", "--nope"], id="unknown-option"),
+    ],
+)
+def test_simulate_bad_options_are_one_line_errors(
+    args: tuple[str, ...], fragments: list[str], tmp_path: Path
+) -> None:
+    res = run("simulate", ROOT / "artifacts" / "four_tank.h5", *args, "-o", "r.h5", cwd=tmp_path)
+    assert_user_error(res, *fragments)
+    assert _listing(tmp_path) == []
+
+
+@pytest.mark.parametrize(
+    ("args", "fragments"),
+    [
+        pytest.param(("verify",), ["Missing argument", "rnmpct verify --help"], id="no-artifact"),
+        pytest.param(
+            ("verify", "x.h5", "--budget", "0"), ["--budget", "greater than or equal"], id="range"
+        ),
+        pytest.param(("design", "all", "--max-tries", "x"), ["--max-tries"], id="type"),
+        pytest.param(("frobnicate",), ["No such command", "frobnicate"], id="no-command"),
+    ],
+)
+def test_usage_errors_are_one_line(args: tuple[str, ...], fragments: list[str], tmp_path) -> None:
+    """Wrong types, out-of-range values, unknown options and commands: the same one-line
+    error and exit 2 as every other user error (not a usage box)."""
+    assert_user_error(run(*args, cwd=tmp_path), *fragments)
+
+
+def test_bare_command_prints_the_help(tmp_path: Path) -> None:
+    res = run(cwd=tmp_path)
+    assert res.returncode == 0, res.report()
+    assert "Usage: rnmpct" in res.stdout and "simulate" in res.stdout
+
+
 # --------------------------------------------------------------------------------------
 # help
 # --------------------------------------------------------------------------------------
