@@ -276,3 +276,16 @@ def test_steady_state_jacobian_is_certified_regular_on_Y_t(ref, samples):
         J = np.block([[Ai - np.eye(4), Bi], [C, np.zeros((2, 2))]])
         assert np.linalg.cond(J) < 1e4
     assert cert.min_inverse_condition > 1e-4
+
+
+def test_a_P_that_fails_the_decrease_is_refuted_not_certified(ref):
+    """P/2 breaks A_K'PA_K - P <= -Q (Q does not scale): at a level with room to spare the
+    decrease must not be certified, and the branch and bound finds a violating point."""
+    design, plant = ref
+    bad = replace(design, gain=replace(design.gain, P=0.5 * design.gain.P))
+    cert = certify_design(
+        bad, plant, rho=0.25 * design.level.rho, time_budget_s=30.0, search_level=False
+    )
+    assert cert.certified_omega_in_Z and cert.certified_xf_in_Z  # the room is not the issue
+    assert cert.mu < 0 and not cert.certified_decrease and not cert.all_certified
+    assert any(d.refuted == "decrease" for d in cert.directional)
