@@ -166,6 +166,13 @@ def design_all_cmd(
     spec: SpecArg,
     output: ArtOpt = Path("design.h5"),
     max_tries: Annotated[int | None, typer.Option(help="Bound on design iterations.")] = None,
+    certify: Annotated[
+        bool,
+        typer.Option(
+            help="Verify with certified bounds (as `rnmpct verify` does; about a minute more "
+            "on the four-tank) instead of the quick sampled checks."
+        ),
+    ] = False,
 ) -> None:
     """The whole pipeline with the appendix's iteration (another ζ, a smaller candidate
     region, a longer horizon when a check fails), then verification. Exit 1 when a check
@@ -186,7 +193,9 @@ def design_all_cmd(
             d, _log = design_all(s, report=report, max_tries=max_tries)
         _save(output, d)
         plant = build_plant(s)
-        checks = verify_design(d, plant)
+        with out.status("verifying ...") as status:
+            checks = verify_design(d, plant, certify=certify, progress=status.update)
+        _warn_not_certified(checks)
         code = _print_checks(checks)
         n_sampled = sum(c.evidence == "sampled" for c in checks)
         if n_sampled:
@@ -205,6 +214,13 @@ def design_all_cmd(
     code = _run(go)
     if code:
         raise typer.Exit(code)
+
+
+def _warn_not_certified(checks) -> None:
+    """One loud line on stderr per check that certification could not settle."""
+    for c in checks:
+        if "NOT CERTIFIED" in c.detail:
+            err.print(Text(f"NOT CERTIFIED: {c.name}: {c.detail}"), style="bold yellow")
 
 
 def _print_checks(checks) -> int:
@@ -277,9 +293,7 @@ def verify(
         if report is not None:
             _write_report(report, artifact, d, checks)
             out.print(f"wrote {report}")
-        for c in checks:
-            if "NOT CERTIFIED" in c.detail:
-                err.print(Text(f"NOT CERTIFIED: {c.name}: {c.detail}"), style="bold yellow")
+        _warn_not_certified(checks)
         return _print_checks(checks)
 
     code = _run(go)

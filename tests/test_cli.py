@@ -87,3 +87,14 @@ def test_diff_detects_a_change(designed, tmp_path) -> None:
     res = rnmpct("diff", str(designed), str(other))
     assert res.returncode == 1
     assert "/terminal/rho" in res.stderr
+
+
+def test_design_all_certify_on_a_pendulum(tmp_path) -> None:
+    """`design all --certify` verifies with certified bounds: nothing rests on samples."""
+    art = tmp_path / "pendulum.h5"
+    res = rnmpct("design", "all", str(CONFIGS / "pendulum.yaml"), "-o", str(art), "--certify")
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "all 21 checks pass" in res.stdout and "rest on samples" not in res.stdout
+    rows = [ln.split("│") for ln in res.stdout.splitlines() if ln.startswith("│ ")]
+    evidence = [r[5].strip() for r in rows if r[1].strip()]  # column "evidence"
+    assert len(evidence) == 21 and set(evidence) <= {"exact", "by construction", "certified"}
