@@ -199,6 +199,50 @@ def _subsample(idx: np.ndarray, k: int, seed: int = 0) -> np.ndarray:
     return np.random.default_rng(seed).choice(idx, size=k, replace=False)
 
 
+def fit_polytope(
+    design: Design,
+    plant: Plant,
+    grid: np.ndarray,
+    room: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    rho: float,
+    inflation: float,
+    rounds: int = 3,
+    n_check: int = 3000,
+) -> tuple[Polytope, np.ndarray, float]:
+    """Y_t (DESIGN.md "Feasible setpoints"): a convex polytope inside the grid points
+    ``grid`` (G, p) marked ``room`` (steady states admissible with room for a terminal set
+    of level ``rho``), all of whose ``n_check`` interior samples pass the same test.
+
+    The cutting-plane inner polytope (:func:`rnmpct_cli.setpoints.inner_polytope`) is
+    re-cut up to ``rounds`` times with the failing samples as extra inadmissible points,
+    then shrunk about its Chebyshev centre by 0.98 until every sample passes. Returns
+    ``(polytope, the last samples (n_check, p), the shrink factor)``; raises
+    :class:`DesignError` below a factor of 0.5.
+    """
+    extra_bad = np.zeros((0, grid.shape[1]))
+    poly = None
+    for _round in range(rounds):
+        pts = np.concatenate([grid, extra_bad])
+        okm = np.concatenate([room, np.zeros(len(extra_bad), dtype=bool)])
+        poly = inner_polytope(pts, okm, lo, hi)
+        samples = poly.interior_samples(n_check)
+        chk = steady_margins(design, plant, samples).admissible(rho, inflation)
+        if chk.all():
+            break
+        extra_bad = np.concatenate([extra_bad, samples[~chk]])
+    factor = 1.0
+    while not chk.all():
+        factor *= 0.98
+        if factor < 0.5:
+            raise DesignError("Y_t: could not find a polytope whose samples are all admissible")
+        poly = shrink(poly, 0.98)
+        samples = poly.interior_samples(n_check)
+        chk = steady_margins(design, plant, samples).admissible(rho, inflation)
+    return poly, samples, factor
+
+
 def step_setpoints(design: Design, plant: Plant, report: Report = _quiet) -> Design:
     """Y_t inside the admissible steady outputs, with room for the terminal set."""
     require(design, "gain", "lipschitz", "tubes")
@@ -260,25 +304,7 @@ def step_setpoints(design: Design, plant: Plant, report: Report = _quiet) -> Des
         "admissible region"
     )
     room = mg.admissible(rho_target, inflation)
-    extra_bad = np.zeros((0, spec.p))
-    poly = None
-    for _round in range(3):  # re-cut with the failing samples as extra inadmissible points
-        pts = np.concatenate([G, extra_bad])
-        okm = np.concatenate([room, np.zeros(len(extra_bad), dtype=bool)])
-        poly = inner_polytope(pts, okm, lo, hi)
-        samples = poly.interior_samples(3000)
-        chk = steady_margins(design, plant, samples).admissible(rho_target, inflation)
-        if chk.all():
-            break
-        extra_bad = np.concatenate([extra_bad, samples[~chk]])
-    factor = 1.0
-    while not chk.all():  # then shrink about the Chebyshev centre until every sample passes
-        factor *= 0.98
-        if factor < 0.5:
-            raise DesignError("Y_t: could not find a polytope whose samples are all admissible")
-        poly = shrink(poly, 0.98)
-        samples = poly.interior_samples(3000)
-        chk = steady_margins(design, plant, samples).admissible(rho_target, inflation)
+    poly, samples, factor = fit_polytope(design, plant, G, room, lo, hi, rho_target, inflation)
     if factor < 1.0:
         report(f"  setpoints: Y_t shrunk by {factor:.3f} so that every check sample is admissible")
     chk_m = steady_margins(design, plant, samples)

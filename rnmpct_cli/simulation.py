@@ -37,9 +37,8 @@ from typing import Any
 import numpy as np
 
 from .controller import InPlace, SolveStatus, TrackingMPC, project_to_polytope
-from .pipeline import Design, SetpointDesign, steady_margins
+from .pipeline import Design, SetpointDesign, fit_polytope, steady_margins
 from .plant import Plant, build_plant
-from .setpoints import inner_polytope, shrink
 from .spec import PlantSpec
 from .terminal import GainDesign, TerminalLevel, omega_inflation, region_grid
 from .tubes import Tubes, compute_tubes, tightened_bounds, tube_sequences
@@ -627,21 +626,7 @@ def design_from_tables(
     G = region_grid(lo, hi, grid)
     inflation = omega_inflation(P, tb.F[max(N - 1, 0)])
     room = steady_margins(d, plant, G).admissible(rho, inflation)
-    extra = np.zeros((0, spec.p))
-    poly = None
-    for _ in range(4):
-        pts = np.concatenate([G, extra])
-        ok = np.concatenate([room, np.zeros(len(extra), dtype=bool)])
-        poly = inner_polytope(pts, ok, lo, hi)
-        samples = poly.interior_samples(3000)
-        chk = steady_margins(d, plant, samples).admissible(rho, inflation)
-        if chk.all():
-            break
-        extra = np.concatenate([extra, samples[~chk]])
-    while not chk.all():
-        poly = shrink(poly, 0.98)
-        samples = poly.interior_samples(3000)
-        chk = steady_margins(d, plant, samples).admissible(rho, inflation)
+    poly, samples, _ = fit_polytope(d, plant, G, room, lo, hi, rho, inflation, rounds=4)
     sp = SetpointDesign(
         polytope=poly,
         epsilon=spec.design.setpoints.epsilon,
