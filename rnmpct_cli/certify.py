@@ -124,6 +124,7 @@ __all__ = [
     "RemainderBound",
     "TerminalCertificate",
     "certified_level",
+    "certified_steady_state_lipschitz",
     "certify_admissibility",
     "certify_design",
     "certify_linear",
@@ -921,6 +922,29 @@ def certify_steady_state_jacobian(
         converged=converged,
         seconds=time.perf_counter() - t0,
     )
+
+
+def certified_steady_state_lipschitz(
+    design: Design, plant: Plant, *, time_budget_s: float = 20.0
+) -> float | None:
+    """A certified ``L_g ≥ sup_{y ∈ Y_t} ‖∂x_s/∂y‖₂`` (Ass. 8): the spectral norm of the
+    matrix of certified ``sup |∂g_x,i/∂y_j|`` over the bounding box of Y_t (convex, so a
+    Lipschitz constant of g_x there; ``‖J‖₂ ≤ ‖ |J| ‖₂`` and the norm of a nonnegative
+    matrix grows with its entries), widened by a relative 1e-10 for the SVD.
+
+    Returns ``None`` without a closed-form steady state.
+    """
+    from .branch_and_bound import certified_abs_sup
+
+    sym = steady_state_expressions(plant)
+    if sym is None:
+        return None
+    y, xs, _ = sym
+    fun = ca.Function("dgx_dy", [y], [ca.densify(ca.vec(ca.jacobian(xs, y)))])
+    V = design.setpoints.polytope.vertices
+    res = certified_abs_sup(fun, V.min(axis=0), V.max(axis=0), time_budget_s=time_budget_s)
+    J = np.asarray(res.upper, dtype=float).reshape(plant.p, plant.n).T
+    return float(_up(np.linalg.norm(J, 2) * (1 + _LINALG_SAFETY)))
 
 
 # ==========================================================================================

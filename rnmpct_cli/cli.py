@@ -15,6 +15,7 @@ from typing import Annotated, TypeVar
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 from rich.text import Text
 
@@ -219,8 +220,8 @@ def design_all_cmd(
 def _warn_not_certified(checks) -> None:
     """One loud line on stderr per check that certification could not settle."""
     for c in checks:
-        if "NOT CERTIFIED" in c.detail:
-            err.print(Text(f"NOT CERTIFIED: {c.name}: {c.detail}"), style="bold yellow")
+        if c.not_certified:
+            err.print(Text(f"NOT CERTIFIED: {c.name}: {c.not_certified}"), style="bold yellow")
 
 
 def _print_checks(checks) -> int:
@@ -230,7 +231,7 @@ def _print_checks(checks) -> int:
     for c in checks:
         res = "[green]PASS[/]" if c.passed else "[bold red]FAIL[/]"
         ev = "[yellow]sampled[/]" if c.evidence == "sampled" else c.evidence
-        table.add_row(c.name, c.reference, res, f"{c.margin:.4g}", ev, c.method)
+        table.add_row(c.name, escape(c.reference), res, f"{c.margin:.4g}", ev, escape(c.method))
     out.print(table)
     failed = [c.name for c in checks if not c.passed]
     if failed:

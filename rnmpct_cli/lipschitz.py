@@ -80,6 +80,12 @@ def jacobian_blocks(plant: Plant, K: np.ndarray) -> tuple[ca.Function, np.ndarra
     return ca.Function("lipschitz_blocks", [z], [ca.vec(M)]), zero
 
 
+def entry_table(vec: np.ndarray, n: int) -> np.ndarray:
+    """The (n, n+m+r) table ``[L_x, L_v, L_w]`` of per-entry values ``vec`` (n·(n+m+r),),
+    in the column-major order of :func:`jacobian_blocks`."""
+    return np.asarray(vec, dtype=float).reshape(-1, n).T
+
+
 def domain_box(plant: Plant) -> tuple[np.ndarray, np.ndarray]:
     """The box ``X × U × W`` as (lo, hi), each of shape (n+m+r,)."""
     s = plant.spec
@@ -179,7 +185,7 @@ def compute_lipschitz(
     lo, hi = domain_box(plant)
     best, arg, counts = sampled_abs_max(fun, lo, hi, opts)
     cols = n + m + r
-    lower = best.reshape(cols, n).T  # vec() is column-major
+    lower = entry_table(best, n)
     argmax = arg.reshape(cols, n, lo.size).transpose(1, 0, 2)
     converged = None
     boxes = 0
@@ -187,9 +193,9 @@ def compute_lipschitz(
         from .branch_and_bound import certified_abs_sup
 
         res = certified_abs_sup(fun, lo, hi, rtol=opts.margin if opts.margin > 0 else 0.01)
-        upper = np.asarray(res.upper).reshape(cols, n).T
-        lower = np.maximum(lower, np.asarray(res.lower).reshape(cols, n).T)
-        converged = np.asarray(res.converged).reshape(cols, n).T
+        upper = entry_table(res.upper, n)
+        lower = np.maximum(lower, entry_table(res.lower, n))
+        converged = np.asarray(res.converged).reshape(-1, n).T
         boxes = int(res.n_boxes)
     else:
         upper = lower * (1.0 + opts.margin)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .lipschitz import _eval_chunks, domain_box, jacobian_blocks
+from .lipschitz import _eval_chunks, domain_box, entry_table, jacobian_blocks
 from .pipeline import Design, steady_margins
 from .plant import Plant, steady_state
 from .terminal import TerminalChecker, lmi_residuals, omega_inflation, region_grid
@@ -38,6 +38,8 @@ class Check:
     method: str
     detail: str
     evidence: str = "exact"
+    not_certified: str = ""
+    """Why certification could not settle this check (``""`` if it did or was not tried)."""
 
 
 EVIDENCE = ("exact", "by construction", "certified", "sampled")
@@ -119,7 +121,7 @@ def verify_design(
     lo, hi = domain_box(plant)
     rng = np.random.default_rng(12345)
     Z = lo + rng.random((n_resample, lo.size)) * (hi - lo)
-    J = np.abs(_eval_chunks(fun, Z)).max(axis=0).reshape(plant.n + plant.m + plant.r, plant.n).T
+    J = entry_table(np.abs(_eval_chunks(fun, Z)).max(axis=0), plant.n)
     table = np.hstack([lt.L_x, lt.L_v, lt.L_w])
     slack = table - J
     rel = np.where(J > 0, slack / np.maximum(J, 1e-300), np.where(table >= 0, 0.0, -1.0))
@@ -395,8 +397,10 @@ def verify_design(
             "ass8.offset_vs_terminal",
             "Ass. 8 (b1, b2 > 0)",
             b1,
-            "exact for quadratics",
-            f"lambda_min(T)/(4 lambda_max(P) L_g^2), L_g ~ {L_g:.3g} (sampled)",
+            "quadratic V_O, V_f; L_g from consecutive samples of Y_t",
+            f"lambda_min(T)/(4 lambda_max(P) L_g^2), L_g ~ {L_g:.3g} (sampled: a lower "
+            "bound of L_g, so b1 is optimistic)",
+            evidence="sampled",
         )
     )
     if certify:
@@ -420,7 +424,9 @@ _TERMINAL = {
 
 def _not_certified(c: Check, why: str) -> Check:
     """Keep the sampled check (its margin is the evidence) and say it is not certified."""
-    return replace(c, detail=f"{c.detail}; NOT CERTIFIED: {why}", evidence="sampled")
+    return replace(
+        c, detail=f"{c.detail}; NOT CERTIFIED: {why}", evidence="sampled", not_certified=why
+    )
 
 
 def certified_checks(
@@ -454,6 +460,7 @@ def certified_checks(
         NO_CLOSED_FORM,
         _TerminalFunctions,
         certified_level,
+        certified_steady_state_lipschitz,
         certify_design,
         certify_linear,
         certify_steady_state_jacobian,
@@ -486,9 +493,7 @@ def certified_checks(
     res = certified_abs_sup(
         fun, lo, hi, rtol=lt.margin if lt.margin > 0 else 0.01, time_budget_s=min(60.0, left())
     )
-    cols = n + plant.m + plant.r
-    upper = np.asarray(res.upper).reshape(cols, n).T
-    lower = np.asarray(res.lower).reshape(cols, n).T
+    upper, lower = entry_table(res.upper, n), entry_table(res.lower, n)
     table = np.hstack([lt.L_x, lt.L_v, lt.L_w])
     nz = upper > 0
     slack = np.where(nz, (table - upper) / np.where(nz, upper, 1.0), np.where(table >= 0, 0, -1))
@@ -530,6 +535,7 @@ def certified_checks(
     if plant.closed_form is None:
         for name in (
             "ass3.steady_state_jacobian",
+            "ass8.offset_vs_terminal",
             "lmi.contraction",
             "lmi.lyapunov_decrease",
             *_TERMINAL,
@@ -562,6 +568,28 @@ def certified_checks(
     else:
         why = "J not square" if jc is None else f"regularity margin {jc.margin:.3g} <= 0"
         put(_not_certified(old, why))
+
+    # Ass. 8: b1 = lambda_min(T) / (4 lambda_max(P) L_g^2) with a certified L_g
+    old = checks[by_name["ass8.offset_vs_terminal"]]
+    L_g = certified_steady_state_lipschitz(design, plant, time_budget_s=min(20.0, left()))
+    if L_g is not None and np.isfinite(L_g):
+        lam_T = float(np.linalg.eigvalsh(design.spec.T).min()) * (1 - 1e-12)
+        lam_P = float(np.linalg.eigvalsh(g.P).max()) * (1 + 1e-12)
+        put(
+            Check(
+                old.name,
+                old.reference,
+                True,
+                lam_T / (4 * lam_P * max(L_g, 1e-300) ** 2),
+                "certified: L_g >= ||[sup |dg_x/dy|]||_2 by interval branch and bound over "
+                "the bounding box of Y_t",
+                f"lambda_min(T)/(4 lambda_max(P) L_g^2), L_g <= {L_g:.4g}; sampled: "
+                f"{old.margin:.4g}",
+                "certified",
+            )
+        )
+    else:
+        put(_not_certified(old, "no finite certified bound of L_g"))
 
     # linearised LMIs over Y_t (the LMI was imposed at finitely many linearisations)
     say("certifying the linearised LMIs over Y_t")

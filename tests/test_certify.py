@@ -17,6 +17,7 @@ from rnmpct_cli.certify import (
     NO_CLOSED_FORM,
     _regularity_norms,
     certified_level,
+    certified_steady_state_lipschitz,
     certify_admissibility,
     certify_design,
     certify_linear,
@@ -289,3 +290,31 @@ def test_a_P_that_fails_the_decrease_is_refuted_not_certified(ref):
     assert cert.certified_omega_in_Z and cert.certified_xf_in_Z  # the room is not the issue
     assert cert.mu < 0 and not cert.certified_decrease and not cert.all_certified
     assert any(d.refuted == "decrease" for d in cert.directional)
+
+
+def test_steady_state_lipschitz_bounds_finite_differences_of_the_hand_derived_map(ref, samples):
+    """L_g (Ass. 8) bounds |x_s(y) - x_s(y')| / |y - y'| for the hand-derived steady state
+    and exceeds the largest finite-difference Jacobian norm on Y_t by less than 50 % (it is
+    taken over the bounding box of Y_t, which reaches lower levels where sqrt-type
+    derivatives are larger, and entry by entry)."""
+    design, plant = ref
+    L_g = certified_steady_state_lipschitz(design, plant)
+    ys, xs, _ = samples
+    rng = np.random.default_rng(RNG_SEED + 9)
+    i, j = rng.integers(0, len(ys), (2, 20_000))
+    dy = np.linalg.norm(ys[i] - ys[j], axis=1)
+    keep = dy > 1e-6
+    ratio = np.linalg.norm(xs[i] - xs[j], axis=1)[keep] / dy[keep]
+    assert ratio.max() <= L_g
+    h = 1e-6
+    norms = []
+    for y in ys[::40]:
+        J = np.column_stack(
+            [
+                (four_tank_steady_state(y + h * e)[0] - four_tank_steady_state(y - h * e)[0])[0]
+                / (2 * h)
+                for e in np.eye(2)
+            ]
+        )
+        norms.append(np.linalg.norm(J, 2))
+    assert max(norms) <= L_g <= 1.5 * max(norms)

@@ -20,7 +20,7 @@ def _assert_certified(design, plant) -> None:
     checks = verify_design(design, plant, certify=True, time_budget_s=120.0)
     assert [c.name for c in checks if not c.passed] == []
     assert [c.name for c in checks if c.evidence == "sampled"] == []
-    assert sum(c.evidence == "certified" for c in checks) == 9
+    assert sum(c.evidence == "certified" for c in checks) == 10
 
 
 def test_pendulum_designs_and_verifies(pendulum) -> None:

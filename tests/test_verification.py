@@ -92,6 +92,7 @@ def test_without_closed_form_the_sampled_checks_are_flagged_not_certified(pendul
     open_ = {n for n, c in checks.items() if "NOT CERTIFIED" in c.detail}
     assert open_ == {
         "ass3.steady_state_jacobian",
+        "ass8.offset_vs_terminal",
         "lmi.contraction",
         "lmi.lyapunov_decrease",
         "ass5.2_omega_in_Z",
@@ -101,6 +102,7 @@ def test_without_closed_form_the_sampled_checks_are_flagged_not_certified(pendul
         "ass7.setpoints_admissible",
     }
     assert all(checks[n].evidence == "sampled" and checks[n].passed for n in open_)
+    assert all(checks[n].not_certified for n in open_)  # the reason, for the CLI's warning
     # the Lipschitz tables need no closed form
     assert checks["ass1.lipschitz_upper_bound"].evidence == "certified"
 
