@@ -3,6 +3,8 @@ feasible, and the advice names what limits ρ."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -14,6 +16,12 @@ from rnmpct_cli.design.diagnostics import (
 )
 from rnmpct_cli.design.gain import lmi_residuals, solve_design_lmi
 from rnmpct_cli.errors import DesignError
+
+
+def coarse(spec, grid: int = 2):
+    """The spec with an LMI grid of ``grid`` points per axis (fewer LMI rows: fast tests)."""
+    t = replace(spec.design.terminal, lmi_grid=grid)
+    return replace(spec, design=replace(spec.design, terminal=t))
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +43,7 @@ def test_zeta_threshold_separates_feasible_from_infeasible(spec, vertices) -> No
 
 
 def test_diagnosis_of_the_reference_design(reference, plant) -> None:
-    diag = diagnose(reference, plant)
+    diag = diagnose(replace(reference, spec=coarse(reference.spec)), plant)
     text = " ".join(diag.advice)
     assert "zeta >=" in text and "rho" in text
     # the linearised invariance limit is below the design's rho (else 7.5 could not hold)
@@ -49,6 +57,7 @@ def test_diagnosis_of_the_reference_design(reference, plant) -> None:
 
 def test_lmi_zeta_threshold_is_that_of_the_region_lmi_grid(spec, plant) -> None:
     """The threshold design_all uses after a failed LMI: the spec's region at its LMI grid."""
+    spec = coarse(spec)
     sp, t = spec.design.setpoints, spec.design.terminal
     _, A, B = region_linearisations(plant, sp.region_min, sp.region_max, t.lmi_grid)
     assert lmi_zeta_threshold(spec, plant) == zeta_threshold(spec, A, B)

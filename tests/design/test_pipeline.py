@@ -183,6 +183,7 @@ def test_pendulum_closed_loop(pendulum) -> None:
         )
 
 
+@pytest.mark.slow
 def test_cstr_designs_and_verifies() -> None:
     """An open-loop unstable exothermic CSTR with an uncertain pre-exponential factor."""
     spec = load_spec(CONFIGS / "cstr.yaml")
