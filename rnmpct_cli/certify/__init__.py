@@ -13,6 +13,7 @@ Modules
 * ``bnb``: the branch-and-bound driver every search below uses;
 * ``branch_and_bound``: ``sup |g_k|`` over a box (Assumption 1, Lipschitz tables);
 * ``steady_state``: Assumption 3 (steady-state Jacobian) and ``L_g`` of Assumption 10;
+* ``implicit``: Krawczyk enclosures of the steady states over y-boxes (no closed form);
 * ``admissibility``: Y_t admissible (Assumption 9) and the room of Assumptions 7.2 / 7.3;
 * ``functions``: the terminal ingredients ``M(y)``, ``S(y)``, ``ê`` and their enclosures;
 * ``linear``: λ̄ and μ over Y_t;
@@ -35,6 +36,7 @@ from .admissibility import (
 from .branch_and_bound import AbsSupBound, certified_abs_sup
 from .design_certificate import ConditionResult, TerminalCertificate, certify_design
 from .functions import TerminalFunctions
+from .implicit import ImplicitSteadyState, SteadyStateBoxes
 from .interval import Interval, IntervalDomainError, IntervalEvaluator, UnsupportedOperationError
 from .level import certified_level
 from .linear import LinearCertificate, certify_linear
@@ -62,12 +64,14 @@ __all__ = [
     "AdmissibilityCertificate",
     "ConditionResult",
     "DirectionalCertificate",
+    "ImplicitSteadyState",
     "Interval",
     "IntervalDomainError",
     "IntervalEvaluator",
     "JacobianCertificate",
     "LinearCertificate",
     "RemainderBound",
+    "SteadyStateBoxes",
     "TerminalCertificate",
     "TerminalFunctions",
     "UnsupportedOperationError",

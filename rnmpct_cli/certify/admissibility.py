@@ -15,14 +15,14 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
 from ..design.types import Design
-from ..model.plant import Plant
+from ..model.plant import Plant, steady_state
 from ..sets.ellipsoid import support_widths
 from ..sets.polytope import Polytope
 from .bnb import (
@@ -37,6 +37,8 @@ from .bnb import (
     pruner,
 )
 from .forms import MeanValue
+from .implicit import ImplicitSteadyState
+from .interval import IntervalEvaluator
 from .rounding import INF, REL_SAFETY, BoolArray, FloatArray, IntArray, down, up
 from .steady_state import steady_state_expressions
 
@@ -140,29 +142,23 @@ def _stage_margins(
     return ca.vertcat(*out)
 
 
-def admissibility_expressions(
-    design: Design, plant: Plant
-) -> tuple[ca.SX, ca.SX, list[IntArray]] | None:
-    """The admissibility margins and the room of Ass. 7.2 / 7.3 as one SX vector in y.
+def margin_expressions(design: Design, xs: ca.SX, us: ca.SX) -> tuple[ca.SX, list[IntArray]]:
+    """The admissibility margins and the room of Ass. 7.2 / 7.3 as one SX vector in
+    ``(x_s, u_s)``.
 
     Parameters
     ----------
     design : Design
         Needs ``gain``, ``tubes`` and ``setpoints``.
-    plant : Plant
-        Needs ``closed_form``.
+    xs, us : casadi.SX
+        Shapes (n, 1), (m, 1): the steady state (symbols, or expressions of y).
 
     Returns
     -------
-    tuple or None
-        ``(y, g(y), groups)``: ``y`` (p, 1) symbol, ``g`` the margins, ``groups`` the index
-        sets ``[admissibility (2n+2m), room Ω (stage N_p−1), room X_f (stage N_p)]``;
-        ``None`` without a closed-form steady state.
+    tuple
+        ``(g, groups)``: ``g`` the margins, ``groups`` the index sets ``[admissibility
+        (2n+2m), room Ω (stage N_p−1), room X_f (stage N_p)]``.
     """
-    sym = steady_state_expressions(plant)
-    if sym is None:
-        return None
-    y, xs, us = sym
     tb = design.tubes
     N = design.N
     eps = float(design.setpoints.epsilon)
@@ -178,7 +174,62 @@ def admissibility_expressions(
     sizes = [int(adm.numel()), int(om.numel()), int(xf.numel())]
     starts = np.cumsum([0, *sizes])
     groups = [np.arange(starts[i], starts[i + 1]) for i in range(3)]
-    return y, ca.vertcat(adm, om, xf), groups
+    return ca.vertcat(adm, om, xf), groups
+
+
+def admissibility_expressions(
+    design: Design, plant: Plant
+) -> tuple[ca.SX, ca.SX, list[IntArray]] | None:
+    """:func:`margin_expressions` of the closed-form steady state, an SX vector in y.
+
+    Parameters
+    ----------
+    design : Design
+        Needs ``gain``, ``tubes`` and ``setpoints``.
+    plant : Plant
+        Needs ``closed_form``.
+
+    Returns
+    -------
+    tuple or None
+        ``(y, g(y), groups)``: ``y`` (p, 1) symbol and :func:`margin_expressions` of
+        ``(x_s(y), u_s(y))``; ``None`` without a closed-form steady state.
+    """
+    sym = steady_state_expressions(plant)
+    if sym is None:
+        return None
+    y, xs, us = sym
+    g, groups = margin_expressions(design, xs, us)
+    return y, g, groups
+
+
+class _ImplicitMargins:
+    """Enclosures of the margins over y-boxes without a closed form: the steady states of
+    a box enclosed by the Krawczyk operator (:mod:`.implicit`), the margins (affine in
+    ``(x_s, u_s)``) by interval arithmetic over that enclosure; ``-inf`` on a box whose
+    steady states are not enclosed (it is then bisected)."""
+
+    def __init__(self, design: Design, plant: Plant) -> None:
+        z = ca.SX.sym("z", plant.n + plant.m)
+        g, self.groups = margin_expressions(design, z[: plant.n], z[plant.n :])
+        self.k = int(g.numel())
+        self.plant = plant
+        self.steady = ImplicitSteadyState(plant)
+        self.value = IntervalEvaluator(ca.Function("margins", [z], [ca.densify(g)]))
+        self.numeric_z = ca.Function("margins_n", [z], [ca.densify(g)])
+
+    def lower(self, lo: FloatArray, hi: FloatArray) -> FloatArray:
+        ss = self.steady.enclose(lo, hi)
+        zlo = np.where(ss.ok[:, None], ss.zlo, 0.0)
+        zhi = np.where(ss.ok[:, None], ss.zhi, 0.0)
+        (glo,), _ = self.value.evaluate([zlo], [zhi])
+        return np.where(ss.ok[:, None], glo, -INF)
+
+    def numeric(self, ys: FloatArray) -> FloatArray:
+        st = steady_state(self.plant, ys)
+        z = np.hstack([st.x, st.u])
+        vals = np.asarray(self.numeric_z.map(len(ys))(z.T), dtype=float).T
+        return np.where(st.ok[:, None], vals, -INF)
 
 
 @dataclass(frozen=True, eq=False)
@@ -192,7 +243,8 @@ class _Bounded(Batch):
 
 
 def _polytope_min_bnb(
-    enc: MeanValue,
+    lower: Callable[[FloatArray, FloatArray], FloatArray],
+    k: int,
     groups: Sequence[IntArray],
     poly: Polytope,
     target: FloatArray,
@@ -209,8 +261,10 @@ def _polytope_min_bnb(
 
     Parameters
     ----------
-    enc : MeanValue
-        Enclosure of ``g`` (K,) over boxes in y (p).
+    lower : callable
+        ``(lo, hi) ↦ glo``: lower bounds (N, K) of ``g`` over the boxes in y (N, p).
+    k : int
+        K, the number of outputs of ``g``.
     groups : sequence of numpy.ndarray
         Index sets into the K outputs.
     poly : Polytope
@@ -233,7 +287,7 @@ def _polytope_min_bnb(
     floor = target[None, :] - tol[None, :]
 
     def bound(bx: Boxes) -> _Bounded:
-        glo, _, _, _ = enc.enclose(bx.lo, bx.hi)
+        glo = lower(bx.lo, bx.hi)
         glb = np.stack([glo[:, g].min(axis=1) for g in groups], axis=1)  # (N, G)
         return _Bounded(bx.lo, bx.hi, glo, glb)
 
@@ -257,7 +311,7 @@ def _polytope_min_bnb(
         return rest.concat(bisect_widest(lo, hi, scale)), np.zeros(0, dtype=np.intp)
 
     search = Search(bound, settle, fold, split, prune=pruner(poly))
-    init = (np.full(len(groups), INF), np.full(enc.k, INF))
+    init = (np.full(len(groups), INF), np.full(k, INF))
     res = branch_and_bound(root, search, init, budget)
     return res.value[0], res.value[1], res
 
@@ -273,12 +327,16 @@ def certify_admissibility(
 ) -> AdmissibilityCertificate | None:
     """Certified admissibility (Assumption 9) and the room of Assumptions 7.2 / 7.3 over Y_t.
 
+    With a closed form the margins are enclosed as functions of y; without one, the
+    steady states of every y-box are enclosed by the Krawczyk operator
+    (:class:`~.implicit.ImplicitSteadyState`) and the margins over that enclosure.
+
     Parameters
     ----------
     design : Design
         Needs ``gain``, ``tubes`` and ``setpoints``.
     plant : Plant
-        Needs ``closed_form``.
+        A closed form, or a square steady-state system (``p = m``).
     tol : float
         Relative tolerance: a bound is accepted within ``tol · max(|sampled min|, 1e-3)``
         of the sampled minimum.
@@ -294,22 +352,38 @@ def certify_admissibility(
     Returns
     -------
     AdmissibilityCertificate or None
-        ``None`` when the plant has no closed-form steady state.
+        ``None`` when the plant has no closed-form steady state and its steady-state
+        system is not square (``p != m``), so that no enclosure can be built.
     """
     t0 = time.perf_counter()
     built = admissibility_expressions(design, plant)
-    if built is None:
+    if built is None and plant.p != plant.m:
         return None
-    y, g, groups = built
-    enc = MeanValue(g, y)
     poly = design.setpoints.polytope
     samples = poly.interior_samples(n_samples, seed=seed)
-    vals = np.asarray(enc.numeric(samples.T), dtype=float).reshape(enc.k, -1).T
+    if built is not None:
+        y, g, groups = built
+        enc = MeanValue(g, y)
+        k = enc.k
+
+        def lower_fn(lo: FloatArray, hi: FloatArray) -> FloatArray:
+            return enc.enclose(lo, hi)[0]
+
+        vals = np.asarray(enc.numeric(samples.T), dtype=float).reshape(k, -1).T
+        how = "natural ∩ mean-value enclosures of the closed-form steady state"
+    else:
+        imp = _ImplicitMargins(design, plant)
+        groups, k, lower_fn = imp.groups, imp.k, imp.lower
+        vals = imp.numeric(samples)
+        how = (
+            "the steady states of each box enclosed by the Krawczyk operator (no closed "
+            "form), the margins over that enclosure"
+        )
     vals = np.where(np.isfinite(vals), vals, -INF)
     target = np.array([vals[:, gr].min() for gr in groups])
     tol_abs = tol * np.maximum(np.abs(target), 1e-3)
     budget = Budget(max_boxes)
-    lower, comp, res = _polytope_min_bnb(enc, groups, poly, target, tol_abs, budget)
+    lower, comp, res = _polytope_min_bnb(lower_fn, k, groups, poly, target, tol_abs, budget)
     converged = res.converged and bool((lower >= target - tol_abs).all())
     return AdmissibilityCertificate(
         margin_lower=float(lower[0]),
@@ -324,8 +398,8 @@ def certify_admissibility(
         converged=converged,
         unsettled=res.unsettled,
         seconds=time.perf_counter() - t0,
-        method="interval branch and bound over y-boxes covering Y_t (natural ∩ mean-value "
-        "enclosures of the closed-form steady state); boxes outside Y_t dropped",
+        method=f"interval branch and bound over y-boxes covering Y_t ({how}); boxes "
+        "outside Y_t dropped",
     )
 
 

@@ -273,13 +273,15 @@ def mid_rad(lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray]:
 
 
 def cmatmul(C: FloatArray, lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """``C [X]`` for a constant matrix ``C`` (a, c) and intervals ``[X]`` (..., c, b)."""
+    """``C [X]`` for point matrices ``C`` (..., a, c) and intervals ``[X]`` (..., c, b)
+    (leading axes broadcast: one constant ``C`` (a, c) or one per box (N, a, c))."""
     Cp, Cn = np.maximum(C, 0.0), np.minimum(C, 0.0)
+    sub = "ac,...cb->...ab" if C.ndim == 2 else "...ac,...cb->...ab"
     with np.errstate(invalid="ignore"):
-        rlo = np.einsum("ac,...cb->...ab", Cp, lo) + np.einsum("ac,...cb->...ab", Cn, hi)
-        rhi = np.einsum("ac,...cb->...ab", Cp, hi) + np.einsum("ac,...cb->...ab", Cn, lo)
-        err = np.einsum("ac,...cb->...ab", np.abs(C), np.maximum(np.abs(lo), np.abs(hi)))
-    g = 2.0 * (C.shape[1] + 2) * UNIT_ROUNDOFF
+        rlo = np.einsum(sub, Cp, lo) + np.einsum(sub, Cn, hi)
+        rhi = np.einsum(sub, Cp, hi) + np.einsum(sub, Cn, lo)
+        err = np.einsum(sub, np.abs(C), np.maximum(np.abs(lo), np.abs(hi)))
+    g = 2.0 * (C.shape[-1] + 2) * UNIT_ROUNDOFF
     return clean(down(rlo - g * err), up(rhi + g * err))
 
 

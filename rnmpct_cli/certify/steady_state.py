@@ -5,6 +5,7 @@ over Y_t (Assumption 3) and a certified Lipschitz constant ``L_g`` of ``g_x`` (A
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import casadi as ca
@@ -104,6 +105,14 @@ class JacobianCertificate:
     )
 
 
+#: the method of :class:`JacobianCertificate` without a closed form
+IMPLICIT_METHOD = (
+    "Krawczyk operator of the steady-state equations over y-boxes covering Y_t (no closed "
+    "form): K(Z) ⊂ int Z proves one steady state in Z and every J of Z non-singular; "
+    "norm ‖I − C [J](Z)‖_∞, C ≈ J(z_c)⁻¹"
+)
+
+
 def _regularity_norms(jlo: FloatArray, jhi: FloatArray) -> FloatArray:
     """``‖ |I − R J_c| + |R| ΔJ ‖_∞`` (upper bound) per interval matrix (N, k, k); ``inf``
     where an entry is unbounded or ``J_c`` is numerically singular."""
@@ -139,10 +148,13 @@ class _Bounded(Batch):
 
 
 def _worst_regularity_norm(
-    enc: Taylor2, k: int, poly: Polytope, target: float, budget: Budget
+    norms: Callable[[FloatArray, FloatArray], FloatArray],
+    poly: Polytope,
+    target: float,
+    budget: Budget,
 ) -> SearchResult[float]:
-    """``max`` of :func:`_regularity_norms` over the leaves of a partition of Y_t, the
-    number of boxes bounded and the leaves left unsettled.
+    """``max`` of the regularity norms ``norms(lo, hi)`` (N,) over the leaves of a partition
+    of Y_t, the number of boxes bounded and the leaves left unsettled.
 
     Branch and bound from the bounding box of Y_t (boxes outside dropped): a leaf is
     settled when its norm is ``≤ target`` or its relative width is ``≤ 1e-6``; the others
@@ -151,11 +163,7 @@ def _worst_regularity_norm(
     root, scale = polytope_root(poly)
 
     def bound(bx: Boxes) -> _Bounded:
-        glo, ghi, _, _ = enc.enclose(bx.lo, bx.hi)
-        # vec() is column-major: entry (i, j) at j*k + i
-        jlo = glo.reshape(-1, k, k).transpose(0, 2, 1)
-        jhi = ghi.reshape(-1, k, k).transpose(0, 2, 1)
-        return _Bounded(bx.lo, bx.hi, _regularity_norms(jlo, jhi))
+        return _Bounded(bx.lo, bx.hi, norms(bx.lo, bx.hi))
 
     def settle(it: _Bounded) -> BoolArray:
         return (it.norms <= target) | ~(((it.hi - it.lo) / scale).max(axis=1) > 1e-6)
@@ -168,6 +176,56 @@ def _worst_regularity_norm(
 
     search = Search(bound, settle, fold, split, prune=pruner(poly))
     return branch_and_bound(root, search, 0.0, budget)
+
+
+def _closed_form_norms(
+    plant: Plant, sym: tuple[ca.SX, ca.SX, ca.SX]
+) -> tuple[Callable[[FloatArray, FloatArray], FloatArray], Callable[[FloatArray], FloatArray]]:
+    """Regularity norms of ``J(x_s(y), u_s(y))`` enclosed over y-boxes (second-order
+    Taylor form of the closed form), and ``J`` at points (N, k, k)."""
+    y, xs, us = sym
+    J = plant.steady_state_jacobian_expr()
+    Jy = ca.substitute([J], [plant.x, plant.u], [xs, us])[0]
+    k = plant.n + plant.m
+    enc = Taylor2(Jy, y)
+
+    def norms(lo: FloatArray, hi: FloatArray) -> FloatArray:
+        glo, ghi, _, _ = enc.enclose(lo, hi)
+        # vec() is column-major: entry (i, j) at j*k + i
+        jlo = glo.reshape(-1, k, k).transpose(0, 2, 1)
+        jhi = ghi.reshape(-1, k, k).transpose(0, 2, 1)
+        return _regularity_norms(jlo, jhi)
+
+    def points(ys: FloatArray) -> FloatArray:
+        vals = np.asarray(enc.numeric(ys.T), dtype=float).reshape(k, k, -1, order="F")
+        return np.moveaxis(vals, 2, 0)
+
+    return norms, points
+
+
+def _implicit_norms(
+    plant: Plant,
+) -> tuple[Callable[[FloatArray, FloatArray], FloatArray], Callable[[FloatArray], FloatArray]]:
+    """Without a closed form: the Krawczyk contraction ``‖I − C [∂G/∂z](Z)‖_∞`` of each
+    y-box (:class:`~.implicit.ImplicitSteadyState`; ``inf`` where the test fails), and
+    ``J`` at the numerical steady states of points (N, k, k)."""
+    from ..model.plant import steady_state
+    from .implicit import ImplicitSteadyState
+
+    imp = ImplicitSteadyState(plant)
+    k = plant.n + plant.m
+    Jf = ca.Function("J_ss", [plant.x, plant.u], [ca.densify(plant.steady_state_jacobian_expr())])
+
+    def norms(lo: FloatArray, hi: FloatArray) -> FloatArray:
+        return imp.enclose(lo, hi).contraction
+
+    def points(ys: FloatArray) -> FloatArray:
+        ss = steady_state(plant, ys)
+        vals = np.asarray(Jf.map(len(ys))(ss.x.T, ss.u.T), dtype=float)
+        J = vals.reshape(k, len(ys), k).transpose(1, 0, 2)  # map: blocks side by side
+        return np.where(ss.ok[:, None, None], J, np.nan)
+
+    return norms, points
 
 
 def certify_steady_state_jacobian(
@@ -190,7 +248,7 @@ def certify_steady_state_jacobian(
     design : Design
         Needs ``setpoints``.
     plant : Plant
-        Needs ``closed_form``.
+        A closed form, or else the steady states are enclosed by the Krawczyk operator.
     target : float
         A leaf is settled when its norm is ``≤ target``.
     max_boxes : int
@@ -201,24 +259,20 @@ def certify_steady_state_jacobian(
     Returns
     -------
     JacobianCertificate or None
-        ``None`` without a closed-form steady state or when ``J`` is not square (``p ≠ m``).
+        ``None`` when ``J`` is not square (``p ≠ m``).
     """
     t0 = time.perf_counter()
-    sym = steady_state_expressions(plant)
-    if sym is None or plant.p != plant.m:
+    if plant.p != plant.m:
         return None
-    y, xs, us = sym
-    J = plant.steady_state_jacobian_expr()
-    Jy = ca.substitute([J], [plant.x, plant.u], [xs, us])[0]
-    k = plant.n + plant.m
-    enc = Taylor2(Jy, y)
+    sym = steady_state_expressions(plant)
+    norms, points = _implicit_norms(plant) if sym is None else _closed_form_norms(plant, sym)
     poly = design.setpoints.polytope
     ys = poly.interior_samples(n_samples, seed=5)
-    vals = np.asarray(enc.numeric(ys.T), dtype=float).reshape(k, k, -1, order="F")
-    sv = np.linalg.svd(np.moveaxis(vals, 2, 0), compute_uv=False)
-    inv_cond = float((sv[:, -1] / sv[:, 0]).min())
+    sv = np.linalg.svd(np.nan_to_num(points(ys)), compute_uv=False)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv_cond = float(np.nanmin(sv[:, -1] / sv[:, 0]))
     budget = Budget(max_boxes)
-    res = _worst_regularity_norm(enc, k, poly, target, budget)
+    res = _worst_regularity_norm(norms, poly, target, budget)
     worst = res.value
     margin = 1.0 - worst
     return JacobianCertificate(
@@ -229,6 +283,7 @@ def certify_steady_state_jacobian(
         converged=bool(worst <= target),
         unsettled=res.unsettled,
         seconds=time.perf_counter() - t0,
+        **({} if sym is not None else {"method": IMPLICIT_METHOD}),
     )
 
 

@@ -22,12 +22,13 @@ from ..certify import (
     certified_abs_sup,
     certified_level,
     certified_steady_state_lipschitz,
+    certify_admissibility,
     certify_design,
     certify_linear,
     certify_steady_state_jacobian,
 )
 from ..design.lipschitz import domain_box, entry_table, jacobian_blocks
-from ..design.types import Design
+from ..design.types import Design, terminal_inflation
 from ..model.plant import Plant
 from .assumptions import lipschitz_slack, offset_vs_terminal_b1
 from .evidence import Check, Evidence, index_text, not_certified
@@ -50,6 +51,15 @@ NEEDS_CLOSED_FORM = (
     *TERMINAL_CONDITIONS,
 )
 
+
+#: without a closed form: the checks certified from Krawczyk enclosures of the steady
+#: states (:func:`room_certified_implicit`, :func:`ass3_steady_state_certified`)
+IMPLICIT_CONDITIONS = (
+    "ass3.steady_state_jacobian",
+    "ass9.setpoints_admissible",
+    "ass7.2_omega_in_Z",
+    "ass7.3_xf_in_Z",
+)
 
 #: the conditions certified by the directional branch and bound, whose box budget is
 #: ``max_boxes`` of :func:`certified_checks`
@@ -139,7 +149,8 @@ def ass3_steady_state_certified(design: Design, plant: Plant, old: Check) -> Che
     design : Design
         Gives Y_t, whose bounding box is partitioned into y-boxes.
     plant : Plant
-        Its closed-form steady state is enclosed on each y-box.
+        Its closed-form steady state is enclosed on each y-box; without one, the steady
+        states of each y-box by the Krawczyk operator.
     old : Check
         The sampled ``ass3.steady_state_jacobian``, kept when certification fails.
 
@@ -294,6 +305,48 @@ def terminal_certified(
     return out
 
 
+def room_certified_implicit(design: Design, plant: Plant, old: list[Check]) -> list[Check]:
+    """Assumptions 9.1, 7.2 and 7.3 without a closed-form steady state.
+
+    :func:`rnmpct_cli.certify.certify_admissibility` encloses the steady states of every
+    y-box of a partition of Y_t by the Krawczyk operator and bounds the margins of eq.
+    (rnmpct_feasible_setpoints) and the room ``s_Ω ≥ √ρ + c``, ``s_f ≥ √ρ`` over those
+    enclosures.
+
+    Parameters
+    ----------
+    design : Design
+        Certified at its terminal level ρ.
+    plant : Plant
+        Its steady-state equations (no closed form).
+    old : list of Check
+        The sampled ``ass9.setpoints_admissible``, ``ass7.2_omega_in_Z`` and
+        ``ass7.3_xf_in_Z``, in this order.
+
+    Returns
+    -------
+    list of Check
+        The replacements, in the order of ``old``; a margin below zero or a search that
+        did not enclose every box is not certified, with the certified bound named.
+    """
+    adm = certify_admissibility(design, plant)
+    if adm is None:
+        return [not_certified(c, "the steady-state system is not square (p != m)") for c in old]
+    m72, m73 = adm.room_margins(float(design.level.rho), terminal_inflation(design))
+    margins = (adm.margin_lower, m72, m73)
+    sampled = (adm.margin_sampled, None, None)
+    out = []
+    for c, m, smp in zip(old, margins, sampled, strict=True):
+        detail = f"{adm.n_boxes} boxes; sampled margin {c.margin:.4g}"
+        if smp is not None:
+            detail += f", sampled minimum {smp:.4g}"
+        if m >= 0.0 and np.isfinite(m):
+            out.append(_certified(c, m, f"certified: {adm.method}", detail))
+        else:
+            out.append(not_certified(c, f"certified lower bound {m:.4g} < 0 ({detail})"))
+    return out
+
+
 def certified_checks(
     design: Design,
     plant: Plant,
@@ -341,7 +394,18 @@ def certified_checks(
     }
     if plant.closed_form is None:
         why = NO_CLOSED_FORM.removeprefix("not certified: ")
-        new |= {n: not_certified(by_name[n], why) for n in NEEDS_CLOSED_FORM}
+        say("certifying Ass. 3, 9, 7.2, 7.3 over Y_t (Krawczyk enclosures of the steady states)")
+        name3 = "ass3.steady_state_jacobian"
+        new[name3] = ass3_steady_state_certified(design, plant, by_name[name3])
+        room = [by_name[n] for n in IMPLICIT_CONDITIONS[1:]]
+        new |= {c.name: c for c in room_certified_implicit(design, plant, room)}
+        rest = [n for n in NEEDS_CLOSED_FORM if n not in IMPLICIT_CONDITIONS]
+        new |= {
+            n: not_certified(
+                by_name[n], f"{why} (this certificate encloses its terms as functions of y)"
+            )
+            for n in rest
+        }
     else:
         say("certifying Ass. 3 (steady-state Jacobian) over Y_t")
         for name, fn in (

@@ -34,7 +34,9 @@ def test_no_closed_form_is_reported_not_guessed(ref):
     assert not cert.all_certified and cert.rho_certified == 0.0
     assert all(not c.certified and c.detail == NO_CLOSED_FORM for c in cert.conditions)
     assert np.isnan(cert.lambda_bar)
-    assert certify_admissibility(design, bare) is None
+    # Y_t and the room need no closed form: the Krawczyk enclosures of the steady states
+    adm = certify_admissibility(design, bare, n_samples=500)
+    assert adm is not None and "Krawczyk" in adm.method and adm.admissible
     assert certified_level(design, bare) == 0.0
 
 

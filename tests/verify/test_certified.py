@@ -9,7 +9,7 @@ import pytest
 
 from rnmpct_cli.verify import Evidence, verify_design
 from rnmpct_cli.verify.assumptions import offset_vs_terminal_b1
-from rnmpct_cli.verify.certified import NEEDS_CLOSED_FORM
+from rnmpct_cli.verify.certified import IMPLICIT_CONDITIONS, NEEDS_CLOSED_FORM
 
 
 @pytest.fixture(scope="module")
@@ -37,10 +37,12 @@ def test_without_closed_form_the_sampled_checks_are_flagged_not_certified(pendul
     _, plant, design, _ = pendulum
     checks = _certified(design, replace(plant, closed_form=None))
     open_ = {n for n, c in checks.items() if "NOT CERTIFIED" in c.detail}
-    # every sampled check but the Lipschitz tables needs the closed form to be certified
+    # every sampled check but the Lipschitz tables and those certified from Krawczyk
+    # enclosures of the steady states needs the closed form to be certified
     sampled = {c.name for c in verify_design(design, plant) if c.evidence is Evidence.SAMPLED}
-    assert open_ == sampled - {"ass1.lipschitz_upper_bound"}
-    assert open_ == set(NEEDS_CLOSED_FORM)
+    assert open_ == sampled - {"ass1.lipschitz_upper_bound", *IMPLICIT_CONDITIONS}
+    assert open_ == set(NEEDS_CLOSED_FORM) - set(IMPLICIT_CONDITIONS)
+    assert all(checks[n].evidence is Evidence.CERTIFIED for n in IMPLICIT_CONDITIONS)
     assert all(checks[n].evidence is Evidence.SAMPLED and checks[n].passed for n in open_)
     assert all(checks[n].not_certified for n in open_)  # the reason, for the CLI's warning
     # the Lipschitz tables need no closed form
