@@ -4,7 +4,7 @@ The public API, the one the command line, the tests and a notebook use::
 
     import rnmpct_cli as rn
 
-    spec = rn.load_spec("configs/four_tank.yaml")          # or parse_spec(text), spec_from_dict(d)
+    spec = rn.load_spec("configs/four_tank.yaml")          # or parse_spec(text), spec_from_casadi
     design, log = rn.design_and_verify(spec)                # every offline ingredient, checked
     rn.save_design("four_tank.h5", design)
     result = rn.run_verification(design, rn.build_plant(spec), certify=True)
@@ -58,7 +58,9 @@ from .model import (
     build_plant,
     load_spec,
     parse_spec,
+    spec_from_casadi,
     spec_from_dict,
+    spec_to_yaml,
     steady_state,
 )
 from .runtime import PlantServer, RunSummary, RuntimePolicy, run_opcua
@@ -135,7 +137,9 @@ __all__ = [
     "run_verification",
     "save_design",
     "simulate",
+    "spec_from_casadi",
     "spec_from_dict",
+    "spec_to_yaml",
     "steady_state",
     "step_gain",
     "step_level",

@@ -221,6 +221,16 @@ class PlantSpec:
     scenario: Scenario | None
     description: str = ""
 
+    def to_yaml(self) -> str:
+        """The YAML text this spec was validated from (``text``): the file, or the text a
+        Python-built spec was written as; :func:`parse_spec` of it gives the same spec.
+
+        Returns
+        -------
+        str
+        """
+        return self.text
+
     @property
     def n(self) -> int:
         return len(self.states)
@@ -606,6 +616,11 @@ def spec_reference() -> str:
         "`rnmpct_cli/model/spec.py` (`SPEC_FIELDS`, rendered by `spec_reference()`); a test",
         "keeps this file equal to it. `[]` marks the items of a list; *required* fields have",
         "no default. n, m, r, p are the numbers of states, inputs, perturbations, outputs.",
+        "",
+        "A spec can also be built in Python from a CasADi model with `spec_from_casadi`",
+        "(README, *From a CasADi model*): it writes f, h (and g_x, g_u) as expression text,",
+        "fills in this tree and validates it by the same code as a file; `spec_to_yaml`",
+        "gives its YAML text, which the artifact carries.",
         "",
         "| field | type | unit | default | meaning |",
         "|---|---|---|---|---|",
