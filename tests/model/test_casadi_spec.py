@@ -380,3 +380,48 @@ def test_a_small_plant_from_casadi_designs_and_its_artifact_reparses(tmp_path) -
     xs, us = build_plant(again).closed_form(ys.T)
     x_next = build_plant(again).step_many(np.asarray(xs).T, np.asarray(us).T, np.zeros((7, 1)))
     np.testing.assert_allclose(x_next, ys, atol=1e-12)  # an equilibrium of the RK4 step
+
+
+def _random_tree(rng: np.random.Generator, leaves: list[Any], depth: int) -> Any:
+    """A random expression of the grammar's operations over ``leaves`` and constants."""
+    if depth == 0 or rng.random() < 0.2:
+        if rng.random() < 0.3:
+            return float(rng.choice([-2.5, -1.0, 0.5, 2.0, 3.0, 1e-3, 7.25e5, 1.0 / 3.0]))
+        return leaves[int(rng.integers(len(leaves)))]
+    a = _random_tree(rng, leaves, depth - 1)
+    b = _random_tree(rng, leaves, depth - 1)
+    unary = [ca.sin, ca.cos, ca.atan, ca.tanh, lambda v: -v, lambda v: v**2, ca.fabs]
+    positive = [ca.sqrt, ca.log, ca.exp, lambda v: v**1.5, lambda v: 1 / v]
+    binary = [
+        lambda p, q: p + q,
+        lambda p, q: p - q,
+        lambda p, q: p * q,
+        lambda p, q: p / (1 + q**2),
+        ca.fmin,
+        ca.fmax,
+        ca.atan2,
+        lambda p, q: (1 + p**2) ** ca.sin(q),
+    ]
+    pick = rng.random()
+    if pick < 0.3:
+        return unary[int(rng.integers(len(unary)))](a)
+    if pick < 0.45:  # an argument made positive first, as a model would
+        return positive[int(rng.integers(len(positive)))](1.5 + ca.sin(a))
+    return binary[int(rng.integers(len(binary)))](a, b)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_random_expressions_parse_back_exactly(seed: int) -> None:
+    """Random trees (shared leaves, nested precedence, negative constants) through the
+    YAML text evaluate to the same floats as the CasADi graph they came from."""
+    rng = np.random.default_rng(seed)
+    x, u, w = ca.SX.sym("x", 2), ca.SX.sym("u"), ca.SX.sym("w")
+    leaves = [x[0], x[1], u, w]
+    f = ca.vertcat(*[sum(_random_tree(rng, leaves, 6) for _ in range(12)) for _ in range(2)])
+    spec = spec_from_casadi(f, x[0], symbols=(x, u, w), continuous=False, **_small_kwargs())
+    plant = build_plant(parse_spec(spec_to_yaml(spec)))
+    user = ca.Function("user", [x, u, w], [f])
+    xs, us, ws = _samples(spec, 300)
+    want = np.asarray(user.map(300)(xs.T, us.T, ws.T)).T
+    assert np.isfinite(want).all()
+    _assert_same(plant.step_many(xs, us, ws), want)
