@@ -309,16 +309,23 @@ def _evaluate(
             raise SpecError(
                 field, f"{what} cannot be expanded to SX: {_first(exc)}", source
             ) from None
-    elif isinstance(model, ca.SX | ca.MX | ca.DM | int | float):
-        if isinstance(model, int | float):
-            model = ca.DM(model)
+    elif isinstance(model, ca.SX | ca.MX | ca.DM | int | float | list | tuple):
         if symbols is None or len(symbols) != len(args):
             raise SpecError(
                 field, f"{what} is an expression: give its symbols {sig} as well", source
             )
-        kind = ca.MX if isinstance(model, ca.MX) else ca.SX
-        model = kind(model)
-        syms = [kind(s) for s in symbols]
+        try:
+            if isinstance(model, list | tuple):  # entries one by one
+                model = ca.vertcat(*model)
+            kind = ca.MX if isinstance(model, ca.MX) else ca.SX
+            model = kind(model)
+            syms = [kind(s) for s in symbols]
+        except (NotImplementedError, TypeError, RuntimeError):
+            raise SpecError(
+                field,
+                f"{what} and its symbols must be CasADi SX or MX of one kind (no mix)",
+                source,
+            ) from None
         for s, a, label in zip(syms, args, labels, strict=True):
             if s.numel() != a.numel():
                 raise SpecError(
@@ -326,8 +333,9 @@ def _evaluate(
                     f"the symbol {label} has {s.numel()} entries, expected {a.numel()}",
                     source,
                 )
-        own = [str(v) for s in syms for v in ca.symvar(s)]
-        free = [v for v in ca.symvar(model) if not any(ca.is_equal(v, s) for s in _all(syms))]
+        own_syms = [v for s in syms for v in ca.symvar(s)]
+        own = [str(v) for v in own_syms]
+        free = [v for v in ca.symvar(model) if not any(ca.is_equal(v, s) for s in own_syms)]
         extra = []
         for v in free:
             name = str(v)
@@ -360,10 +368,6 @@ def _evaluate(
             field, f"{what} returns {got} value(s), expected {size} ({size_name})", source
         )
     return ca.densify(ca.reshape(ca.SX(out), size, 1))
-
-
-def _all(syms: Sequence[Any]) -> list[Any]:
-    return [v for s in syms for v in ca.symvar(s)]
 
 
 def _first(exc: Exception) -> str:
@@ -476,7 +480,7 @@ def spec_from_casadi(
     f : casadi.Function or casadi.SX or casadi.MX
         The dynamics: ``dx/dt`` (``continuous=True``) or ``x+`` (``continuous=False``),
         n values. A Function of ``(x (n,), u (m,), w (r,))`` with one output, or an
-        expression in ``symbols``.
+        expression (a column, or a list of scalar expressions) in ``symbols``.
     h : casadi.Function or casadi.SX or casadi.MX
         The outputs ``y = h(x, u)``, p values: a Function of ``(x, u)`` or an expression in
         the ``x`` and ``u`` of ``symbols`` (the perturbations are refused in it).
@@ -498,7 +502,7 @@ def spec_from_casadi(
         The spec's ``design`` (at least ``setpoints.region``).
     symbols : sequence of casadi.SX or casadi.MX, optional
         ``(x, u, w)``: the symbol vectors of ``f`` and ``h`` when they are expressions
-        (``h`` is evaluated with the first two). Not used for Functions.
+        (an expression ``h`` may be given with ``(x, u)`` only). Not used for Functions.
     parameters : mapping of str to float, optional
         Named constants. A free scalar symbol of an expression whose name is a key is
         written as that name (its value comes from here).
@@ -574,7 +578,8 @@ def spec_from_casadi(
     field_f = f"dynamics.{key}"
     f_col = _evaluate(f, "f", field_f, (X, U, W), symbols, params, psym, n, "the states", source)
     # an expression h sees w too, so that the validator refuses it by the perturbation's name
-    h_args = (X, U) if isinstance(h, ca.Function) else (X, U, W)
+    three = symbols is not None and len(symbols) == 3 and not isinstance(h, ca.Function)
+    h_args = (X, U, W) if three else (X, U)
     h_col = _evaluate(h, "h", "outputs", h_args, symbols, params, psym, p, "the outputs", source)
     P = list(psym.values())
     inputs_sx = ca.vertcat(X, U, W, *P)

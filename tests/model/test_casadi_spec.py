@@ -425,3 +425,16 @@ def test_random_expressions_parse_back_exactly(seed: int) -> None:
     want = np.asarray(user.map(300)(xs.T, us.T, ws.T)).T
     assert np.isfinite(want).all()
     _assert_same(plant.step_many(xs, us, ws), want)
+
+
+def test_lists_of_entries_and_mixed_kinds() -> None:
+    spec = spec_from_casadi(
+        [-X[0] + U, 2.5], X[0], symbols=SYMS, Ts=1.0, **_small_kwargs(name="lists")
+    )
+    assert spec.dynamics.rhs == ("v - a", "2.5")
+    fx = ca.Function("h", [X, U], [X[1]])
+    spec = spec_from_casadi(GOOD_F, fx, symbols=SYMS, Ts=1.0, **_small_kwargs())
+    assert spec.output_exprs == ("b",)
+    mx = ca.MX.sym("x", 2)
+    err = _refused(f=ca.vertcat(mx[0], mx[1]), h=X[0], symbols=SYMS, Ts=1.0)
+    assert err.field == "dynamics.rhs" and "of one kind" in err.message
