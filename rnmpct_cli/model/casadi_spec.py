@@ -4,8 +4,9 @@
 ``g_u`` of the steady states) as :class:`casadi.Function` objects or as SX/MX expressions
 with their symbols, turns each into expression text of the whitelist grammar of
 :mod:`rnmpct_cli.model.expr`, puts that text with the names, bounds and options into the
-tree a YAML file gives, and validates the tree with
-:func:`~rnmpct_cli.model.spec.spec_from_dict`: the same code path as a YAML file, so the
+tree a YAML file gives, writes it as YAML (:func:`~rnmpct_cli.model.spec.dump_spec_tree`,
+as :func:`~rnmpct_cli.model.spec.spec_from_dict` does) and validates that text with
+:func:`~rnmpct_cli.model.spec.parse_spec`: the same code path as a YAML file, so the
 same checks and the same messages, and the spec carries its YAML text (:func:`spec_to_yaml`)
 into every artifact.
 
@@ -31,7 +32,7 @@ import numpy as np
 
 from ..errors import SpecError
 from .expr import FUNCTIONS
-from .spec import PlantSpec, spec_from_dict
+from .spec import PlantSpec, dump_spec_tree, parse_spec
 
 Model = ca.Function | ca.SX | ca.MX
 """What :func:`spec_from_casadi` accepts for f, h, g_x and g_u."""
@@ -40,6 +41,8 @@ _OP_NAMES: dict[int, str] = {
     int(getattr(ca, k)): k for k in dir(ca) if k.startswith("OP_") and k[3:].isupper()
 }
 
+HEADER = "# plant spec written by rnmpct_cli.spec_from_casadi from a CasADi model\n"
+"""The first line of the YAML text of a spec built by :func:`spec_from_casadi`."""
 MAX_INLINE_DEPTH = 40
 """Deepest nesting of one expression text before a sub-expression becomes a definition."""
 MAX_INLINE_LENGTH = 2000
@@ -470,8 +473,8 @@ def spec_from_casadi(
     """Build and validate a spec from a CasADi model; the result is what YAML gives.
 
     ``f`` and ``h`` become expression text of the whitelist grammar (see the module
-    docstring), everything is put into the tree of a spec file and validated by
-    :func:`~rnmpct_cli.model.spec.spec_from_dict`: names, bounds, weights, options and
+    docstring), everything is put into the tree of a spec file, written as YAML and
+    validated by :func:`~rnmpct_cli.model.spec.parse_spec`: names, bounds, weights, options and
     the expressions are checked by the code that checks a YAML file. The spec's ``text``
     (:func:`spec_to_yaml`) is that YAML; parsed again it gives the same spec.
 
@@ -629,7 +632,7 @@ def spec_from_casadi(
     data["design"] = design
     if scenario is not None:
         data["scenario"] = scenario
-    return spec_from_dict(data, source=source)
+    return parse_spec(HEADER + dump_spec_tree(data, source), source=source)
 
 
 def _steady(

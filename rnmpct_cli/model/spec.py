@@ -825,11 +825,65 @@ def spec_from_dict(data: Mapping[str, Any], source: str = "spec") -> PlantSpec:
     SpecError
         On any problem, naming ``source`` and the dotted field.
     """
+    return parse_spec(dump_spec_tree(data, source), source=source)
+
+
+_VARIABLE_KEYS = {"name", "unit", "description", "bound", "expr"}
+
+
+class _SpecDumper(yaml.SafeDumper):
+    """``yaml.SafeDumper`` writing as a hand-written spec does: lists of numbers or
+    strings on one line (``[0.2, 0.2]``), a short variable ``{name: h1, unit: m}`` too."""
+
+
+def _represent_list(dumper: yaml.SafeDumper, data: list) -> yaml.Node:
+    flat = bool(data) and all(isinstance(v, int | float | str) for v in data)
+    return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flat)
+
+
+def _represent_dict(dumper: yaml.SafeDumper, data: dict) -> yaml.Node:
+    short = sum(len(str(k)) + len(str(v)) + 4 for k, v in data.items()) <= 80
+    flat = (
+        bool(data)
+        and set(data) <= _VARIABLE_KEYS
+        and short
+        and all(isinstance(v, int | float | str) for v in data.values())
+    )
+    return dumper.represent_mapping("tag:yaml.org,2002:map", data, flow_style=flat)
+
+
+_SpecDumper.add_representer(list, _represent_list)
+_SpecDumper.add_representer(dict, _represent_dict)
+
+
+def dump_spec_tree(data: Mapping[str, Any], source: str = "spec") -> str:
+    """The YAML text of a spec tree (not validated: :func:`parse_spec` does that).
+
+    Parameters
+    ----------
+    data : Mapping
+        The spec as nested dicts, lists, strings and numbers (numpy arrays and scalars
+        are turned into lists and floats).
+    source : str
+        Names the spec in error messages.
+
+    Returns
+    -------
+    str
+        Block YAML in the order of ``data``, flat lists and short variables on one line,
+        every expression on one line (no wrapping).
+
+    Raises
+    ------
+    SpecError
+        If ``data`` holds something YAML cannot write.
+    """
     try:
-        text = yaml.safe_dump(_plain(data), sort_keys=False, allow_unicode=True)
+        return yaml.dump(
+            _plain(data), Dumper=_SpecDumper, sort_keys=False, allow_unicode=True, width=10**9
+        )
     except yaml.YAMLError as exc:
         raise SpecError("(root)", f"not a tree of plain values: {exc}", source) from None
-    return parse_spec(text, source=source)
 
 
 def _plain(value: Any) -> Any:

@@ -29,7 +29,7 @@ from rnmpct_cli.model import (
     spec_from_casadi,
     spec_to_yaml,
 )
-from rnmpct_cli.model.casadi_spec import MAX_INLINE_DEPTH
+from rnmpct_cli.model.casadi_spec import HEADER, MAX_INLINE_DEPTH
 from rnmpct_cli.model.expr import parse_expression
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -181,6 +181,9 @@ def _rhs_function(spec) -> ca.Function:
 def test_the_yaml_text_parses_back_to_the_users_function(mx_spec) -> None:
     text = spec_to_yaml(mx_spec)
     assert text == mx_spec.to_yaml() == mx_spec.text
+    assert text.startswith(HEADER)
+    assert "- {name: h1, unit: m, description: level of tank 1}\n" in text  # as written by hand
+    assert "    max: [1.36, 1.36, 1.3, 1.3]\n" in text
     again = parse_spec(text, source="again")
     assert again.dynamics.rhs == mx_spec.dynamics.rhs
     assert again.output_exprs == mx_spec.output_exprs
