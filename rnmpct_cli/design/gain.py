@@ -210,8 +210,9 @@ def solve_gain_lmi(
     ------
     DesignError
         ``LMI_INFEASIBLE`` (the solver's certificate of infeasibility, of the full problem
-        or of a relaxation of it), ``LMI_SOLVER_FAILURE`` (numerically ill-conditioned: the
-        solver stopped with neither a solution nor a certificate) or ``LMI_INACCURATE``
+        or of a relaxation of it, when no factorisation finds a solution),
+        ``LMI_SOLVER_FAILURE`` (numerically ill-conditioned: the solver stopped with
+        neither a solution nor a certificate) or ``LMI_INACCURATE``
         (the solver's points keep violating the LMIs after the margin re-solves).
     """
     if formulation not in ("auto", "full", "active"):
@@ -313,13 +314,35 @@ class _ScaledLMI:
         """Solve at ``idx``; while a linearisation of ``idx`` misses :data:`LMI_RTOL`, re-solve
         with a margin. Returns W, Y, the status and the margin note."""
         mu = 0.0
-        for _ in range(_MARGIN_TRIES + 1):
-            W, Y, status = self._solve(idx, mu)
+        other = False  # the other factorisation (chordal setting) tried without a margin
+        miss = float("inf")
+        status = ""
+        for _ in range(_MARGIN_TRIES + 2):
+            try:
+                W, Y, status = self._solve(idx, mu)
+            except DesignError as exc:
+                if mu == 0 or exc.reason is not DesignFailure.LMI_INFEASIBLE:
+                    raise
+                # the LMIs were solved without a margin (inaccurately): infeasible with one
+                # is no proof that they are infeasible
+                raise DesignError(
+                    f"terminal LMI for zeta={self.zeta:g}: the solver's point violates the LMIs "
+                    f"by {miss:.2g} > {LMI_RTOL:g} ({status}) and with a margin {mu:.2g} they "
+                    "are infeasible: numerically inaccurate, not proven infeasible; try "
+                    "another zeta",
+                    DesignFailure.LMI_INACCURATE,
+                ) from None
             miss = float(self.residuals(W, Y)[idx].max())
             if miss <= LMI_RTOL:
                 return W, Y, status, (f", margin {mu:.2g}" if mu > 0 else "")
             if mu == 0 and miss <= NOMINAL_MISS and self.nominal_miss(W, Y, idx) <= LMI_RTOL:
                 return W, Y, status, f", on the nominal LMIs (slackened ones missed by {miss:.1g})"
+            if mu == 0 and not other:
+                # an inaccurate point: the other factorisation first (on the corpus's
+                # fermenter one setting gives a 1e-3 miss, the other an optimum), then margins
+                other = True
+                self.chordal = not self.chordal
+                continue
             mu = max(2 * mu, self.margin_for(W, miss))
         raise DesignError(
             f"terminal LMI for zeta={self.zeta:g}: the solver's point violates the LMIs by "
@@ -357,16 +380,29 @@ class _ScaledLMI:
             fit.append(cp.bmat([[np.ones((1, 1)), Y[i : i + 1, :]], [Y[i : i + 1, :].T, W]]) >> 0)
         prob = cp.Problem(cp.Maximize(cp.log_det(W)), cons + fit)
         where = f"zeta={self.zeta:g}, {len(idx)} of {len(self.A)} linearisations"
+        infeasible = ("infeasible", "infeasible_inaccurate")
+        claims: list[str] = []
         for decompose in (self.chordal, not self.chordal):
             try:
                 prob.solve(solver=cp.CLARABEL, chordal_decomposition_enable=decompose)
-                self.chordal = decompose
-                break
             except cp.error.SolverError:
                 # cvxpy raises for Clarabel's NumericalError / InsufficientProgress / Unsolved:
                 # numerically ill-conditioned; the other chordal setting factors differently
                 continue
+            if prob.status in infeasible:
+                # Clarabel's certificate of infeasibility is not always right on these
+                # problems: the other factorisation may still find a solution
+                claims.append(prob.status)
+                continue
+            self.chordal = decompose
+            break
         else:
+            if claims:
+                raise DesignError(
+                    f"terminal LMI infeasible ({where}; solver status {claims[-1]}): try a "
+                    "larger zeta (design.terminal.zeta) or a smaller design.setpoints.region",
+                    DesignFailure.LMI_INFEASIBLE,
+                )
             raise DesignError(
                 f"terminal LMI ({where}): the solver stopped without a solution or an "
                 "infeasibility certificate (numerical error or insufficient progress, with "
@@ -375,12 +411,6 @@ class _ScaledLMI:
                 DesignFailure.LMI_SOLVER_FAILURE,
             )
         status = prob.status
-        if status in ("infeasible", "infeasible_inaccurate"):
-            raise DesignError(
-                f"terminal LMI infeasible ({where}; solver status {status}): try a larger "
-                "zeta (design.terminal.zeta) or a smaller design.setpoints.region",
-                DesignFailure.LMI_INFEASIBLE,
-            )
         if status not in ("optimal", "optimal_inaccurate") or W.value is None:
             raise DesignError(
                 f"terminal LMI ({where}): solver status {status} without a solution: "

@@ -38,8 +38,10 @@ def test_zeta_threshold_separates_feasible_from_infeasible(spec, vertices) -> No
     K, P, _, _ = solve_design_lmi(spec, A, B, z, slack)
     c, d = lmi_residuals(K, P, A, B, spec.Q, spec.R, z)
     assert c.max() <= 1e-6 and d.max() <= 1e-6  # feasible at the threshold...
+    # ...not below: within a few 1e-2 of the boundary the solver's answers are not monotone
+    # in zeta (an inaccurate point at 0.379 between optima at 0.374 and 0.384), so well below
     with pytest.raises(DesignError):
-        solve_design_lmi(spec, A, B, z - 0.02, slack)  # ...not a little below
+        solve_design_lmi(spec, A, B, z - 0.05, slack)
 
 
 def test_diagnosis_of_the_reference_design(reference, plant) -> None:
