@@ -47,11 +47,13 @@ from .errors import (
     DesignError,
     DesignFailure,
     MissingDependencyError,
+    ResourceError,
     ResultsError,
     RnmpctError,
     SpecError,
 )
 from .io import diff_artifacts, load_design, save_design
+from .limits import LIMITS, check_memory, design_memory, simulate_memory
 from .model import (
     Plant,
     PlantSpec,
@@ -87,6 +89,7 @@ from .verify import (
 )
 
 __all__ = [
+    "LIMITS",
     "ArtifactError",
     "Capacity",
     "Check",
@@ -100,6 +103,7 @@ __all__ = [
     "PlantServer",
     "PlantSpec",
     "Polytope",
+    "ResourceError",
     "Results",
     "ResultsError",
     "RnmpctError",
@@ -116,10 +120,12 @@ __all__ = [
     "build_plant",
     "certified_level",
     "certify_design",
+    "check_memory",
     "constant_w_scenarios",
     "design_all",
     "design_and_verify",
     "design_from_tables",
+    "design_memory",
     "diagnose",
     "diff_artifacts",
     "export_results",
@@ -135,6 +141,7 @@ __all__ = [
     "run_verification",
     "save_design",
     "simulate",
+    "simulate_memory",
     "spec_from_dict",
     "steady_state",
     "step_gain",

@@ -6,9 +6,10 @@ on stderr and exits with code 2; failed verification checks exit with code 1.
 
 from __future__ import annotations
 
+import contextlib
 import shlex
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Annotated, TypeVar
 
@@ -43,6 +44,23 @@ T = TypeVar("T")
 SpecArg = Annotated[Path, typer.Argument(help="Plant spec (YAML).", show_default=False)]
 ArtOpt = Annotated[Path, typer.Option("-o", "--output", help="Design artifact (HDF5).")]
 ArtArg = Annotated[Path, typer.Argument(help="Design artifact (HDF5).", show_default=False)]
+WaitOpt = Annotated[
+    bool,
+    typer.Option(
+        "--wait/--no-wait",
+        help="When another rnmpct process is writing the same output: wait until it is done "
+        "(one line on stderr says so), or fail at once (exit 2). Never decided by a timeout.",
+    ),
+]
+MemOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--max-memory",
+        help="Refuse, before any work, a request whose memory estimate exceeds this (e.g. 2G, "
+        "512M); the machine's memory always bounds it (docs/limits.md).",
+        show_default=False,
+    ),
+]
 
 
 def _version(value: bool) -> None:
@@ -78,17 +96,39 @@ def _command() -> str:
     return " ".join(shlex.quote(a) for a in ["rnmpct", *sys.argv[1:]])
 
 
-def _load_for_step(spec_path: Path, art: Path):  # -> (spec, plant, design)
+@contextlib.contextmanager
+def _writing(path: Path, wait: bool, option: str = "--output") -> Iterator[None]:
+    """Hold the lock of output ``path`` (wait for another writer, or fail at once)."""
+    from .io.atomic import LockPolicy, output_lock
+
+    policy = LockPolicy.WAIT if wait else LockPolicy.FAIL
+    with output_lock(path, policy, notify=lambda msg: err.print(Text(msg)), option=option):
+        yield
+
+
+def _check_memory(estimate, max_memory: str | None) -> None:
+    from .limits import check_memory, parse_size
+
+    check_memory(estimate, None if max_memory is None else parse_size(max_memory))
+
+
+@contextlib.contextmanager
+def _load_for_step(
+    spec_path: Path, art: Path, wait: bool, max_memory: str | None
+) -> Iterator[tuple]:  # (spec, plant, design), with the artifact's lock held
     from .design.types import Design
     from .io.artifact import load_design
     from .io.atomic import check_output
+    from .limits import design_memory
     from .model.plant import build_plant
     from .model.spec import load_spec
 
     check_output(art, "--output", create_parents=True, not_same_as=(spec_path,))
     spec = load_spec(spec_path)
-    design = load_design(art, spec_path) if art.exists() else Design(spec)
-    return spec, build_plant(spec), design
+    _check_memory(design_memory(spec), max_memory)
+    with _writing(art, wait):
+        design = load_design(art, spec_path) if art.exists() else Design(spec)
+        yield spec, build_plant(spec), design
 
 
 def _save(art: Path, design) -> None:
@@ -104,27 +144,28 @@ def design_terminal(
     output: ArtOpt = Path("design.h5"),
     regain: Annotated[bool, typer.Option(help="Recompute K, P (drops later steps).")] = False,
     zeta: Annotated[float | None, typer.Option(help="Contraction factor for the LMI.")] = None,
+    wait: WaitOpt = True,
+    max_memory: MemOpt = None,
 ) -> None:
     """K and P from the LMIs (or the spec's fixed ones); then ρ and Ω once tubes and Y_t
     exist in the artifact."""
     from .design import step_gain, step_level
 
     def go() -> None:
-        _, plant, d = _load_for_step(spec, output)
-        if d.gain is None or regain or zeta is not None:
-            d = step_gain(d, plant, zeta)
-            out.print(f"K, P: {d.gain.source} ({d.gain.status}), zeta = {d.gain.zeta:g}")
-        if d.setpoints is not None:
-            d = step_level(d, plant)
-            out.print(
-                f"rho = {d.level.rho:.6g}, rho_Omega = {d.level.rho_omega:.6g} ({d.level.status})"
-            )
-        else:
-            out.print(
-                "rho not computed yet: run `rnmpct design tubes` and "
-                "`rnmpct design setpoints`, then `rnmpct design terminal` again"
-            )
-        _save(output, d)
+        with _load_for_step(spec, output, wait, max_memory) as (_, plant, d):
+            if d.gain is None or regain or zeta is not None:
+                d = step_gain(d, plant, zeta)
+                out.print(f"K, P: {d.gain.source} ({d.gain.status}), zeta = {d.gain.zeta:g}")
+            if d.setpoints is not None:
+                d = step_level(d, plant)
+                lv = d.level
+                out.print(f"rho = {lv.rho:.6g}, rho_Omega = {lv.rho_omega:.6g} ({lv.status})")
+            else:
+                out.print(
+                    "rho not computed yet: run `rnmpct design tubes` and "
+                    "`rnmpct design setpoints`, then `rnmpct design terminal` again"
+                )
+            _save(output, d)
 
     _run(go)
 
@@ -134,16 +175,18 @@ def design_lipschitz(
     spec: SpecArg,
     output: ArtOpt = Path("design.h5"),
     method: Annotated[str | None, typer.Option(help="sampled | certified")] = None,
+    wait: WaitOpt = True,
+    max_memory: MemOpt = None,
 ) -> None:
     """Component-wise Lipschitz constants L_x, L_v, L_w under u = K x + c (needs K)."""
     from .design import step_lipschitz
 
     def go() -> None:
-        _, plant, d = _load_for_step(spec, output)
-        with out.status("sampling the Jacobian blocks over X x U x W ..."):
-            d = step_lipschitz(d, plant, method)
-        _print_lipschitz(d)
-        _save(output, d)
+        with _load_for_step(spec, output, wait, max_memory) as (_, plant, d):
+            with out.status("sampling the Jacobian blocks over X x U x W ..."):
+                d = step_lipschitz(d, plant, method)
+            _print_lipschitz(d)
+            _save(output, d)
 
     _run(go)
 
@@ -153,34 +196,44 @@ def design_tubes(
     spec: SpecArg,
     output: ArtOpt = Path("design.h5"),
     horizon: Annotated[int | None, typer.Option(help="Override mpc.horizon.")] = None,
+    wait: WaitOpt = True,
+    max_memory: MemOpt = None,
 ) -> None:
     """F(j), R(j) and the tightened constraints Z_π(j), j = 0..N_p (needs the L tables)."""
     from .design import step_tubes
+    from .limits import check_count
 
     def go() -> None:
-        _, _, d = _load_for_step(spec, output)
-        d = step_tubes(d, horizon)
-        _print_tubes(d)
-        _save(output, d)
+        if horizon is not None:
+            check_count("design tubes --horizon", horizon, 1)
+        with _load_for_step(spec, output, wait, max_memory) as (_, _, d):
+            d = step_tubes(d, horizon)
+            _print_tubes(d)
+            _save(output, d)
 
     _run(go)
 
 
 @design_app.command("setpoints")
-def design_setpoints(spec: SpecArg, output: ArtOpt = Path("design.h5")) -> None:
+def design_setpoints(
+    spec: SpecArg,
+    output: ArtOpt = Path("design.h5"),
+    wait: WaitOpt = True,
+    max_memory: MemOpt = None,
+) -> None:
     """The convex polytope Y_t of feasible setpoints (needs K, P and the tubes)."""
     from .design import step_setpoints
 
     def go() -> None:
-        _, plant, d = _load_for_step(spec, output)
-        with out.status("computing Y_t ..."):
-            d = step_setpoints(d, plant, out.print)
-        s = d.setpoints
-        out.print(
-            f"Y_t: {len(s.polytope.b)} faces, area {s.area:.4g} "
-            f"({100 * s.area / s.admissible_area:.1f}% of the admissible region)"
-        )
-        _save(output, d)
+        with _load_for_step(spec, output, wait, max_memory) as (_, plant, d):
+            with out.status("computing Y_t ..."):
+                d = step_setpoints(d, plant, out.print)
+            s = d.setpoints
+            out.print(
+                f"Y_t: {len(s.polytope.b)} faces, area {s.area:.4g} "
+                f"({100 * s.area / s.admissible_area:.1f}% of the admissible region)"
+            )
+            _save(output, d)
 
     _run(go)
 
@@ -197,6 +250,8 @@ def design_all_cmd(
             "on the four-tank) instead of the quick sampled checks."
         ),
     ] = False,
+    wait: WaitOpt = True,
+    max_memory: MemOpt = None,
 ) -> None:
     """The whole pipeline with the appendix's iteration (another ζ, a smaller candidate
     region, a longer horizon when a check fails), then verification. Exit 1 when a check
@@ -206,10 +261,19 @@ def design_all_cmd(
     from .verify import Evidence, design_and_verify, run_verification
 
     def go() -> int:
-        from .io.atomic import check_output
+        with contextlib.ExitStack() as stack:
+            return _design_all(stack)
 
+    def _design_all(stack: contextlib.ExitStack) -> int:
+        from .io.atomic import check_output
+        from .limits import check_count, design_memory
+
+        if max_tries is not None:
+            check_count("design all --max-tries", max_tries, 1)
         check_output(output, "--output", create_parents=True, not_same_as=(spec,))
         s = load_spec(spec)
+        _check_memory(design_memory(s), max_memory)
+        stack.enter_context(_writing(output, wait))
         with out.status("designing ...") as status:
 
             def report(msg: str) -> None:
@@ -256,6 +320,7 @@ def design_diagnose(
         int, typer.Option(help="Budget of design attempts of the search (work, not time).", min=1)
     ] = 8,
     tol: Annotated[float, typer.Option(help="Relative resolution of s*.", min=1e-3)] = 0.05,
+    max_memory: MemOpt = None,
 ) -> None:
     """The largest scale s* of the perturbation bounds w_bar at which the spec designs (each
     attempt one `design all` with its checks, searched on the grid (1 + tol)^k), and the
@@ -266,7 +331,11 @@ def design_diagnose(
     from .verify import failed_checks
 
     def go() -> None:
+        from .limits import check_count, design_memory
+
+        check_count("design diagnose --attempts", attempts, 1)
         s = load_spec(spec)
+        _check_memory(design_memory(s), max_memory)
         with out.status("searching s* ...") as status:
 
             def report(msg: str) -> None:
@@ -337,6 +406,7 @@ def verify(
             min=1,
         ),
     ] = 5_000_000,
+    wait: WaitOpt = True,
 ) -> None:
     """Check every numerically checkable assumption of the paper; exit 1 if any fails.
 
@@ -353,7 +423,9 @@ def verify(
 
     def go() -> int:
         from .io.atomic import check_output
+        from .limits import check_count
 
+        check_count("verify --max-boxes", max_boxes, 1)
         if report is not None:
             check_output(report, "--report", not_same_as=(artifact, *([spec] if spec else [])))
         d = load_design(artifact, spec)
@@ -362,7 +434,7 @@ def verify(
                 d, certify=certify, strict=strict, max_boxes=max_boxes, progress=status.update
             )
         if report is not None:
-            with atomic_path(report) as tmp:
+            with _writing(report, wait, "--report"), atomic_path(report) as tmp:
                 issued = datetime.now(UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
                 text = render_report(v, str(artifact), file_sha256(artifact), issued)
                 tmp.write_text(text, encoding="utf-8")
@@ -556,6 +628,8 @@ def simulate(
         "results.h5"
     ),
     plots: Annotated[Path | None, typer.Option(help="Write Fig. 1-3 PNGs to this folder.")] = None,
+    wait: WaitOpt = True,
+    max_memory: MemOpt = None,
 ) -> None:
     """Run the robust MPC for tracking in closed loop with the perturbed plant: one run (the
     spec's scenario by default) or sweeps over perturbations, with a summary per run."""
@@ -564,25 +638,30 @@ def simulate(
     from .design.types import require
     from .io.artifact import file_sha256, load_design
     from .io.atomic import check_output
+    from .limits import check_count, simulate_memory
     from .sim import (
         Results,
         expand_schedule,
         scenario_set,
-        spec_schedule,
         start_outside_box,
         unreachable_targets,
         write_results,
     )
 
     def go() -> int:
+        with contextlib.ExitStack() as stack:
+            return _simulate(stack)
+
+    def _simulate(stack: contextlib.ExitStack) -> int:
         for name, val, low in (
-            ("--steps", steps, 1),
-            ("--w-random", w_random, 0),
-            ("--w-vertices", w_vertices, 0),
-            ("--workers", workers, 0),
+            ("simulate --steps", steps, 1),
+            ("simulate --w-random", w_random, 0),
+            ("simulate --w-vertices", w_vertices, 0),
+            ("simulate --workers", workers, 0),
+            ("simulate --seed", seed, 0),
         ):
-            if val is not None and val < low:
-                raise RnmpctError(f"{name}: must be >= {low}, got {val}")
+            if val is not None:
+                check_count(name, val, low)
         inputs = (artifact, *([spec] if spec else []))
         check_output(output, "--output", not_same_as=inputs)
         if plots is not None:
@@ -600,10 +679,17 @@ def simulate(
             if steps is not None:
                 total = sum(k for _, k in sched)
                 sched = [(y, max(1, round(k * steps / total))) for y, k in sched]
-            y_t = expand_schedule(sched, s.p)
         else:
             total = sum(k for _, k in s.scenario.setpoints)
-            y_t = spec_schedule(s, 1.0 if steps is None else steps / total)
+            scale = 1.0 if steps is None else steps / total
+            sched = [(y, max(1, round(k * scale))) for y, k in s.scenario.setpoints]
+        n_steps = check_count("simulate --steps", sum(k for _, k in sched), 1)
+        sweeps = (10**s.r if w_grid else 0) + w_random + w_vertices
+        n_runs = check_count("simulate runs", sweeps + (1 if w is not None or not sweeps else 0))
+        check_count("simulate samples", n_runs * n_steps)
+        n_workers = min(workers if workers > 0 else (os.cpu_count() or 1), n_runs)
+        _check_memory(simulate_memory(s, n_runs, n_steps, n_workers), max_memory)
+        y_t = expand_schedule(sched, s.p)
         wv = _floats(w, "--w", s.r) if w is not None else None
         if wv is not None and (big := np.abs(wv) > s.w_bar * (1 + 1e-12)).any():
             i = int(np.flatnonzero(big)[0])
@@ -611,6 +697,7 @@ def simulate(
         why = start_outside_box(s, x_init)
         if why:
             raise RnmpctError(f"--x0: {why}: start inside X (the hard state constraints)")
+        stack.enter_context(_writing(output, wait))  # before any output of the run
         for yt, ys in unreachable_targets(d, y_t):
             err.print(
                 Text(
@@ -622,8 +709,7 @@ def simulate(
         scen = scenario_set(
             s, x_init, y_t, w=wv, w_grid=w_grid, w_random=w_random, w_vertices=w_vertices, seed=seed
         )
-        n_workers = workers if workers > 0 else (os.cpu_count() or 1)
-        results = _sweep_with_progress(artifact, scen, min(n_workers, len(scen)), scheduler)
+        results = _sweep_with_progress(artifact, scen, n_workers, scheduler)
         write_results(output, Results.from_spec(results, s), file_sha256(artifact), _command())
         out.print(f"wrote {output} ({len(results)} run(s))")
         return _print_runs(d, results, plots)

@@ -38,6 +38,11 @@ class ResultsError(RnmpctError):
     the recorded runs cannot meet."""
 
 
+class ResourceError(RnmpctError):
+    """A size option above its documented maximum, or a request whose memory estimate
+    exceeds the machine's memory or the ``--max-memory`` budget (refused before any work)."""
+
+
 class MissingDependencyError(RnmpctError):
     """An optional package (an extra such as ``rnmpct[export]``) is not installed."""
 

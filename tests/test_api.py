@@ -174,7 +174,8 @@ def test_the_repository_stands_on_its_own() -> None:
 ALLOWED = {
     "errors": set(),
     "_version": set(),
-    "model": {"errors"},
+    "limits": {"errors"},  # a leaf beside errors.py: the maxima of the size options
+    "model": {"errors", "limits"},
     "sets": {"errors"},
     "design": {"errors", "model", "sets"},
     "certify": {"errors", "model", "sets", "design"},

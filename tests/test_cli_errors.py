@@ -429,3 +429,91 @@ def test_a_start_outside_x_is_refused_and_an_unreachable_target_is_named(tmp_pat
     warn = [ln for ln in res.stderr.splitlines() if ln.startswith("warning: ")]
     assert len(warn) == 1 and "y_t = [2.0, 2.0] lies outside Y_t" in warn[0]
     assert "the loop tracks y_s* = [" in warn[0]
+
+
+# --------------------------------------------------------------------------------------
+# resource limits and the output lock
+# --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("args", "fragments"),
+    [
+        pytest.param(("--steps", "1000000000"), ["--steps", "at most 10000000"], id="steps"),
+        pytest.param(("--w-random", "1000000000"), ["--w-random", "at most"], id="w-random"),
+        pytest.param(("--seed", "-1"), ["--seed", ">= 0"], id="seed"),
+        pytest.param(("--workers", "100000"), ["--workers", "at most 256"], id="workers"),
+        pytest.param(
+            ("--w-random", "90000", "--steps", "5000"),
+            ["simulate samples", "at most 100000000"],
+            id="samples",
+        ),
+        pytest.param(
+            ("--w-random", "50", "--workers", "1", "--max-memory", "100M"),
+            ["needs about", "50 run(s)", "--max-memory budget"],
+            id="memory",
+        ),
+    ],
+)
+def test_simulate_refuses_requests_beyond_the_limits_before_work(
+    args: tuple[str, ...], fragments: list[str], tmp_path: Path
+) -> None:
+    res = run("simulate", ROOT / "artifacts" / "four_tank.h5", *args, "-o", "r.h5", cwd=tmp_path)
+    assert_user_error(res, *fragments)
+    assert _listing(tmp_path) == []
+
+
+def test_design_refuses_sizes_beyond_the_limits_before_work(tmp_path: Path) -> None:
+    text = FOUR_TANK.read_text(encoding="utf-8")
+    big = tmp_path / "big.yaml"
+    big.write_text(text.replace("substeps: 1", "substeps: 100000"), encoding="utf-8")
+    res = run("design", "all", big, "-o", "d.h5", cwd=tmp_path)
+    assert_user_error(res, "dynamics.substeps", "<= 1000", "100000")
+    res = run("design", "all", FOUR_TANK, "-o", "d.h5", "--max-memory", "300M", cwd=tmp_path)
+    assert_user_error(res, "needs about", "Lipschitz samples", "design.lipschitz.random")
+    res = run("design", "lipschitz", FOUR_TANK, "-o", "d.h5", "--max-memory", "2x", cwd=tmp_path)
+    assert_user_error(res, "--max-memory", "2x")
+    assert _listing(tmp_path) == ["big.yaml"]
+
+
+def test_a_second_writer_of_one_output_waits_or_fails(tmp_path: Path) -> None:
+    """While another process holds the lock of r.h5: --no-wait fails at once (exit 2, one
+    line, nothing written); the default waits, says so once, and writes once it is free."""
+    import multiprocessing as mp
+
+    from rnmpct_cli.io.atomic import output_lock
+
+    ctx = mp.get_context("fork")
+    mine, theirs = ctx.Pipe()
+
+    def hold(conn) -> None:
+        with output_lock(tmp_path / "r.h5"):
+            conn.send("held")
+            conn.recv()
+
+    holder = ctx.Process(target=hold, args=(theirs,))
+    holder.start()
+    assert mine.recv() == "held"
+    art = ROOT / "artifacts" / "four_tank.h5"
+    try:
+        res = run("simulate", art, "--steps", "3", "-o", "r.h5", "--no-wait", cwd=tmp_path)
+        assert_user_error(res, "r.h5", f"another process (pid {holder.pid})")
+        assert _listing(tmp_path) == [".r.h5.lock"]  # the holder's
+        proc = subprocess.Popen(
+            [*_rnmpct(), "simulate", str(art), "--steps", "3", "-o", "r.h5"],
+            cwd=tmp_path,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        first = proc.stderr.readline()  # blocks until the waiter speaks
+        assert f"waiting for pid {holder.pid}" in first and "r.h5" in first
+        assert proc.poll() is None and not (tmp_path / "r.h5").exists()
+    finally:
+        mine.send("go")
+        holder.join()
+    out, rest = proc.communicate(timeout=TIMEOUT)
+    assert proc.returncode == 0, rest + out
+    assert "Traceback" not in rest
+    assert all(line.startswith("warning: the target") for line in rest.strip().splitlines())
+    assert _listing(tmp_path) == ["r.h5"]

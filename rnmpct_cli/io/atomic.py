@@ -8,12 +8,18 @@ the temporary file is removed and the target is left as it was.
 from __future__ import annotations
 
 import contextlib
+import enum
 import glob
 import hashlib
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+
+try:  # POSIX; elsewhere outputs are not locked (documented in output_lock)
+    import fcntl
+except ImportError:  # pragma: no cover - Windows
+    fcntl = None  # type: ignore[assignment]
 
 
 def _umask() -> int:
@@ -66,6 +72,122 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+class LockPolicy(enum.Enum):
+    """What a writer does when another process holds the lock of its output."""
+
+    WAIT = "wait"
+    """Say so in one line, then wait until the other writer is done (however long)."""
+    FAIL = "fail"
+    """Refuse at once (:class:`~rnmpct_cli.errors.OutputError`, exit code 2)."""
+
+
+def lock_path(path: str | os.PathLike[str]) -> Path:
+    """The lock file of an output: ``.NAME.lock`` beside it.
+
+    Parameters
+    ----------
+    path : path-like
+        The output file.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    target = Path(path)
+    return target.parent / f".{target.name}.lock"
+
+
+def _holder(fd: int) -> str:
+    """The PID written in an open lock file (``"?"`` when unreadable or empty)."""
+    try:
+        text = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+    except OSError:
+        return "?"
+    return text if text.isdigit() else "?"
+
+
+@contextlib.contextmanager
+def output_lock(
+    path: str | os.PathLike[str],
+    policy: LockPolicy = LockPolicy.WAIT,
+    notify: Callable[[str], None] | None = None,
+    option: str = "--output",
+) -> Iterator[None]:
+    """Hold the exclusive lock of an output while a command reads, computes and writes it.
+
+    Two processes writing one output (two ``rnmpct design all -o X``) are serialised: the
+    lock is :func:`fcntl.flock` on the sidecar ``.NAME.lock`` (:func:`lock_path`), which
+    holds the holder's PID. The second writer, by ``policy``, waits (after one line through
+    ``notify``) or fails at once; neither decides by elapsed time. The lock file is removed
+    on release; one left by a killed holder (the kernel drops its lock) is taken over and
+    removed by the next writer. Without ``fcntl`` (not POSIX) nothing is locked.
+
+    Parameters
+    ----------
+    path : path-like
+        The output file (its directory must exist, or is created).
+    policy : LockPolicy
+        Wait for the other writer, or fail.
+    notify : callable or None
+        Called with one line when the writer has to wait.
+    option : str
+        Names the output in the message.
+
+    Yields
+    ------
+    None
+        While the lock is held.
+
+    Raises
+    ------
+    OutputError
+        With ``LockPolicy.FAIL``, when another process holds the lock.
+    """
+    if fcntl is None:  # pragma: no cover - Windows
+        yield
+        return
+    from ..errors import OutputError
+
+    target = Path(path)
+    lock = lock_path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    told = False
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666 & ~_umask())
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                pid = _holder(fd)
+                if policy is LockPolicy.FAIL:
+                    raise OutputError(
+                        f"{option}: {target} is being written by another process (pid {pid}); "
+                        "rerun when it is done (or without --no-wait to wait for it)"
+                    ) from None
+                if notify is not None and not told:
+                    notify(f"waiting for pid {pid}, which is writing {target} ...")
+                    told = True
+                fcntl.flock(fd, fcntl.LOCK_EX)
+            try:  # the file may have been removed (released) while we waited: retry
+                same = os.stat(lock).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+        except BaseException:
+            os.close(fd)
+            raise
+        if same:
+            break
+        os.close(fd)
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode("ascii"), 0)
+        yield
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(lock)
+        os.close(fd)  # releases the lock
 
 
 def _alive(pid: int) -> bool:

@@ -29,6 +29,7 @@ import numpy as np
 import yaml
 
 from ..errors import SpecError
+from ..limits import spec_limit
 from .expr import CONSTANTS, FUNCTIONS, ExpressionError, parse_expression
 from .integrators import INTEGRATORS
 
@@ -684,11 +685,16 @@ class _Node:
         return v
 
     def integer(self, *, minimum: int = 1) -> int:
+        """An integer >= ``minimum`` and, for a size option, <= its maximum in
+        :data:`~rnmpct_cli.limits.LIMITS` (looked up by this node's schema path)."""
         v = self.value
         if isinstance(v, bool) or not isinstance(v, int):
             raise self.fail(f"expected an integer >= {minimum}, got {_kind(v)}")
         if v < minimum:
             raise self.fail(f"expected an integer >= {minimum}, got {v}")
+        top = spec_limit(re.sub(r"\[\d+\]", "[]", self.path))
+        if top is not None and v > top.maximum:
+            raise self.fail(f"expected an integer <= {top.maximum} ({top.why}), got {v}")
         return int(v)
 
     def string(self) -> str:

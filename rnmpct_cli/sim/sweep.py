@@ -15,6 +15,7 @@ import multiprocessing as mp
 import os
 import pickle
 import threading
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -80,7 +81,44 @@ def _run_chunk(design_ref: Any, chunk: Sequence[tuple[int, Scenario]]) -> list[t
         ]
 
 
-def _worker_init(design_ref: Any) -> None:
+def _exit_when_orphaned(parent_pid: int, interval: float = 0.2) -> None:
+    """Poll ``os.getppid()``; end this process at once when it is no longer ``parent_pid``.
+
+    A worker whose parent was killed (``kill -9`` of ``rnmpct simulate``) is re-parented
+    (to init or a subreaper) and would otherwise keep running, and keep the resource
+    tracker alive, until its tasks ran out. ``os._exit`` skips cleanup handlers on purpose:
+    there is nobody left to report to. Portable (no ``prctl``), and the interval only
+    decides how soon an orphan ends, never a result.
+    """
+    while os.getppid() == parent_pid:
+        time.sleep(interval)
+    os._exit(1)
+
+
+def watch_parent(parent_pid: int) -> threading.Thread:
+    """Start a daemon thread that ends this process when its parent ``parent_pid`` dies.
+
+    Parameters
+    ----------
+    parent_pid : int
+        The PID of the process that started this one (checked at once: a parent that died
+        before the call ends this process too).
+
+    Returns
+    -------
+    threading.Thread
+        The watcher (a daemon: it never keeps the process alive).
+    """
+    watcher = threading.Thread(
+        target=_exit_when_orphaned, args=(parent_pid,), name="rnmpct-parent-watch", daemon=True
+    )
+    watcher.start()
+    return watcher
+
+
+def _worker_init(design_ref: Any, parent_pid: int | None = None) -> None:
+    if parent_pid is not None:
+        watch_parent(parent_pid)
     with _CASADI_LOCK:
         _controller_for(design_ref)  # build the controller once, before the first task
 
@@ -121,7 +159,9 @@ def run_sweep(
     The scenarios are cut into at most ``8 × workers`` contiguous chunks (tasks). Local
     workers are ``spawn``-ed processes (no inherited threads or CasADi state); each builds
     its controller once (pool initializer, cached per process and thread by the design's
-    fingerprint) and runs every chunk it is given. The dask path runs the same
+    fingerprint) and runs every chunk it is given; each also watches its parent
+    (:func:`watch_parent`) and ends when the parent dies, even by ``kill -9``, so neither
+    workers nor the multiprocessing resource tracker outlive it. The dask path runs the same
     :func:`_run_chunk`. Each run starts with :meth:`TrackingMPC.reset`, which gives the
     solver fresh memory, so the results are bit-for-bit identical across both paths and
     any chunking, except the wall-clock ``solve_time``.
@@ -144,7 +184,10 @@ def run_sweep(
     else:
         ctx = mp.get_context("spawn")
         with cf.ProcessPoolExecutor(
-            max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(ref,)
+            max_workers=workers,
+            mp_context=ctx,
+            initializer=_worker_init,
+            initargs=(ref, os.getpid()),
         ) as ex:
             futs = {ex.submit(_run_chunk, ref, ch): len(ch) for ch in chunks}
             out = []
@@ -182,4 +225,4 @@ def _run_dask(
             client.close()
 
 
-__all__ = ["design_fingerprint", "run_sweep"]
+__all__ = ["design_fingerprint", "run_sweep", "watch_parent"]

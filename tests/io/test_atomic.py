@@ -90,3 +90,101 @@ def test_temporaries_of_dead_writers_are_removed_by_the_next_write(tmp_path) -> 
         tmp.write_text("complete")
     assert (tmp_path / "out.h5").read_text() == "complete"
     assert not stale.exists() and live.exists() and other.exists()
+
+
+# ------------------------------------------------------------------ the output lock
+
+
+def _hold(target, conn) -> None:
+    from rnmpct_cli.io.atomic import output_lock
+
+    with output_lock(target):
+        conn.send("held")
+        conn.recv()  # hold until told
+
+
+class _Holder:
+    """Another process holding the lock of ``target`` until :meth:`release` (forked: the
+    package is imported already)."""
+
+    def __init__(self, target) -> None:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("fork")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_hold, args=(target, child))
+        self.proc.start()
+        self.pid = self.proc.pid
+        assert self.conn.recv() == "held"
+
+    def release(self) -> int:
+        self.conn.send("go")
+        self.proc.join()
+        return self.proc.exitcode
+
+
+def _holder(target) -> _Holder:
+    return _Holder(target)
+
+
+def test_a_second_writer_fails_at_once_with_fail_policy(tmp_path) -> None:
+    from rnmpct_cli.errors import OutputError
+    from rnmpct_cli.io.atomic import LockPolicy, lock_path, output_lock
+
+    target = tmp_path / "out.h5"
+    proc = _holder(target)
+    try:
+        assert lock_path(target).read_text() == str(proc.pid)
+        with pytest.raises(OutputError, match=rf"another process \(pid {proc.pid}\)"):
+            with output_lock(target, LockPolicy.FAIL):
+                pytest.fail("took a lock another process holds")
+    finally:
+        assert proc.release() == 0
+    assert not lock_path(target).exists()  # released and removed
+    with output_lock(target, LockPolicy.FAIL):  # free now
+        assert lock_path(target).read_text() == str(os.getpid())
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_second_writer_waits_after_one_message(tmp_path) -> None:
+    import threading
+
+    from rnmpct_cli.io.atomic import LockPolicy, output_lock
+
+    target = tmp_path / "out.h5"
+    proc = _holder(target)
+    said: list[str] = []
+    got = threading.Event()
+
+    def second() -> None:
+        with output_lock(target, LockPolicy.WAIT, notify=said.append):
+            got.set()
+
+    th = threading.Thread(target=second)
+    th.start()
+    try:
+        # the waiter announces itself, then blocks: it cannot hold the lock while the
+        # first writer does (the holder only lets go when told below)
+        while not said:
+            th.join(0.05)
+        assert not got.is_set()
+    finally:
+        proc.release()
+    th.join()
+    assert got.is_set()
+    assert len(said) == 1 and str(proc.pid) in said[0] and str(target) in said[0]
+
+
+def test_a_lock_file_of_a_killed_holder_is_taken_over_and_removed(tmp_path) -> None:
+    import signal
+
+    from rnmpct_cli.io.atomic import LockPolicy, lock_path, output_lock
+
+    target = tmp_path / "out.h5"
+    proc = _holder(target)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.proc.join()
+    assert lock_path(target).exists()  # left behind, but no longer locked
+    with output_lock(target, LockPolicy.FAIL):
+        pass
+    assert list(tmp_path.iterdir()) == []

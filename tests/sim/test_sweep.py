@@ -77,3 +77,55 @@ def test_sweep_dask_matches_local_processes(case, local_sweep) -> None:
     assert len(remote) == len(scen)
     for a, b, c in zip(local, remote, via_client, strict=True):
         assert runs_identical(a, b) and runs_identical(a, c)
+
+
+def _orphan_parent(conn) -> None:
+    """A process whose child watches it (``watch_parent``) and would otherwise sleep on."""
+    import os
+    import time
+
+    from rnmpct_cli.sim.sweep import watch_parent
+
+    me = os.getpid()
+    child = os.fork()
+    if child == 0:
+        watch_parent(me)
+        time.sleep(3600)
+        os._exit(0)
+    conn.send(child)
+    time.sleep(3600)
+
+
+def test_a_watching_worker_ends_when_its_parent_is_killed() -> None:
+    import multiprocessing as mp
+    import os
+    import signal
+
+    psutil = pytest.importorskip("psutil")
+    ctx = mp.get_context("fork")
+    mine, theirs = ctx.Pipe()
+    parent = ctx.Process(target=_orphan_parent, args=(theirs,))
+    parent.start()
+    child = psutil.Process(mine.recv())
+    assert child.ppid() == parent.pid and child.is_running()
+    os.kill(parent.pid, signal.SIGKILL)
+    parent.join()
+    try:  # a hang guard, not a timing claim: the watcher polls every 0.2 s
+        child.wait(timeout=60)
+    except psutil.TimeoutExpired:
+        child.kill()
+        pytest.fail("the orphaned worker outlived its parent")
+    except psutil.NoSuchProcess:
+        pass
+    assert not child.is_running() or child.status() == psutil.STATUS_ZOMBIE
+
+
+def test_a_watching_worker_with_a_live_parent_stays() -> None:
+    import os
+    import threading
+
+    from rnmpct_cli.sim.sweep import watch_parent
+
+    th = watch_parent(os.getppid())  # this process's parent is alive: nothing happens
+    assert th.daemon and th.is_alive()
+    assert isinstance(th, threading.Thread)
