@@ -79,6 +79,10 @@ LIMITS: tuple[Limit, ...] = (
 
 _BY_NAME = {lim.name: lim for lim in LIMITS}
 
+MAX_BOUND = 1e150
+"""Largest magnitude of a bound of X, U or W (and of a weight's entry): beyond it the widths,
+products and squares of the design overflow (rescale the variable instead)."""
+
 BASE_BYTES = 300 * 2**20
 """Fixed allowance (bytes) for the interpreter, numpy, CasADi and the solvers."""
 
@@ -164,7 +168,8 @@ def limits_reference() -> str:
         "value is refused (exit code 2) before any work. Below these maxima, `rnmpct design`",
         "and `rnmpct simulate` estimate the memory of the request and refuse it, with the",
         "estimate in the message, when it exceeds the machine's physical memory or the",
-        "`--max-memory` budget (e.g. `--max-memory 2G`).",
+        "`--max-memory` budget (e.g. `--max-memory 2G`). The bounds of X, U and W are at",
+        f"most {MAX_BOUND:g} in magnitude (rescale a variable beyond it).",
         "",
         "| option | maximum | why |",
         "|---|---|---|",
@@ -477,6 +482,7 @@ def check_memory(estimate: MemoryEstimate, max_memory: int | None = None) -> Non
 __all__ = [
     "BASE_BYTES",
     "LIMITS",
+    "MAX_BOUND",
     "Limit",
     "MemoryEstimate",
     "check_count",

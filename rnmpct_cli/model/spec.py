@@ -29,7 +29,7 @@ import numpy as np
 import yaml
 
 from ..errors import SpecError
-from ..limits import spec_limit
+from ..limits import MAX_BOUND, spec_limit
 from .expr import CONSTANTS, FUNCTIONS, ExpressionError, parse_expression
 from .integrators import INTEGRATORS
 
@@ -862,7 +862,8 @@ def parse_spec(text: str, source: str = "spec") -> PlantSpec:
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark is not None else "(file)"
-        raise SpecError(where, f"invalid YAML: {getattr(exc, 'problem', exc)}", source) from None
+        problem = " ".join(str(getattr(exc, "problem", None) or exc).split())  # one line
+        raise SpecError(where, f"invalid YAML: {problem}", source) from None
     root = _Node(data, "", source)
     root.fields(optional=frozenset({"design"}))  # a missing design has its own message
     name = root.child("name").string()
@@ -1024,6 +1025,7 @@ def _variables(node: _Node, *, bound: bool = False, expr: bool = False) -> list[
         unit = item.child("unit").string()
         desc = item.child("description").string() if item.has("description") else ""
         b = item.child("bound").number(nonneg=True) if bound else 0.0
+        _bounded(item.child("bound"), np.array([b]))
         e = item.child("expr").value if expr else ""
         out.append(_Var(name, unit, desc, b, e))
     return out
@@ -1108,10 +1110,19 @@ def _dynamics(node: _Node, states: list[_Var], symbols: dict[str, Any]) -> Dynam
     return Dynamics(kind, exprs, integrator, Ts, substeps, time_unit)
 
 
+def _bounded(node: _Node, values: np.ndarray) -> np.ndarray:
+    big = np.flatnonzero(np.abs(values) > MAX_BOUND)
+    if big.size:
+        i = int(big[0])
+        where = node.child(i) if values.ndim and isinstance(node.value, list) else node
+        raise where.fail(f"{values[i]:g} is too large (above {MAX_BOUND:g}): rescale the variable")
+    return values
+
+
 def _box(node: _Node, size: int) -> tuple[np.ndarray, np.ndarray]:
     node.fields()
-    lo = node.child("min").vector(size)
-    hi = node.child("max").vector(size)
+    lo = _bounded(node.child("min"), node.child("min").vector(size))
+    hi = _bounded(node.child("max"), node.child("max").vector(size))
     bad = np.flatnonzero(lo >= hi)
     if bad.size:
         i = int(bad[0])
