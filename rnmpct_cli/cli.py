@@ -45,11 +45,14 @@ SpecArg = Annotated[Path, typer.Argument(help="Plant spec (YAML).", show_default
 ArtOpt = Annotated[Path, typer.Option("-o", "--output", help="Design artifact (HDF5).")]
 ArtArg = Annotated[Path, typer.Argument(help="Design artifact (HDF5).", show_default=False)]
 WaitOpt = Annotated[
-    bool,
+    int | None,
     typer.Option(
-        "--wait/--no-wait",
-        help="When another rnmpct process is writing the same output: wait until it is done "
-        "(one line on stderr says so), or fail at once (exit 2). Never decided by a timeout.",
+        "--max-waits",
+        help="When other rnmpct processes are writing the same output: wait for at most N "
+        "of them in turn (one line on stderr says so), then fail with exit 2; 0 fails at "
+        "once. Default: wait as long as it takes. Counts writers, never seconds.",
+        min=0,
+        show_default=False,
     ),
 ]
 MemOpt = Annotated[
@@ -97,12 +100,11 @@ def _command() -> str:
 
 
 @contextlib.contextmanager
-def _writing(path: Path, wait: bool, option: str = "--output") -> Iterator[None]:
-    """Hold the lock of output ``path`` (wait for another writer, or fail at once)."""
-    from .io.atomic import LockPolicy, output_lock
+def _writing(path: Path, max_waits: int | None, option: str = "--output") -> Iterator[None]:
+    """Hold the lock of output ``path`` (wait for at most ``max_waits`` other writers)."""
+    from .io.atomic import output_lock
 
-    policy = LockPolicy.WAIT if wait else LockPolicy.FAIL
-    with output_lock(path, policy, notify=lambda msg: err.print(Text(msg)), option=option):
+    with output_lock(path, max_waits, notify=lambda msg: err.print(Text(msg)), option=option):
         yield
 
 
@@ -114,7 +116,7 @@ def _check_memory(estimate, max_memory: str | None) -> None:
 
 @contextlib.contextmanager
 def _load_for_step(
-    spec_path: Path, art: Path, wait: bool, max_memory: str | None
+    spec_path: Path, art: Path, max_waits: int | None, max_memory: str | None
 ) -> Iterator[tuple]:  # (spec, plant, design), with the artifact's lock held
     from .design.types import Design
     from .io.artifact import load_design
@@ -126,7 +128,7 @@ def _load_for_step(
     check_output(art, "--output", create_parents=True, not_same_as=(spec_path,))
     spec = load_spec(spec_path)
     _check_memory(design_memory(spec), max_memory)
-    with _writing(art, wait):
+    with _writing(art, max_waits):
         design = load_design(art, spec_path) if art.exists() else Design(spec)
         yield spec, build_plant(spec), design
 
@@ -144,7 +146,7 @@ def design_terminal(
     output: ArtOpt = Path("design.h5"),
     regain: Annotated[bool, typer.Option(help="Recompute K, P (drops later steps).")] = False,
     zeta: Annotated[float | None, typer.Option(help="Contraction factor for the LMI.")] = None,
-    wait: WaitOpt = True,
+    max_waits: WaitOpt = None,
     max_memory: MemOpt = None,
 ) -> None:
     """K and P from the LMIs (or the spec's fixed ones); then ρ and Ω once tubes and Y_t
@@ -152,7 +154,7 @@ def design_terminal(
     from .design import step_gain, step_level
 
     def go() -> None:
-        with _load_for_step(spec, output, wait, max_memory) as (_, plant, d):
+        with _load_for_step(spec, output, max_waits, max_memory) as (_, plant, d):
             if d.gain is None or regain or zeta is not None:
                 d = step_gain(d, plant, zeta)
                 out.print(f"K, P: {d.gain.source} ({d.gain.status}), zeta = {d.gain.zeta:g}")
@@ -175,14 +177,14 @@ def design_lipschitz(
     spec: SpecArg,
     output: ArtOpt = Path("design.h5"),
     method: Annotated[str | None, typer.Option(help="sampled | certified")] = None,
-    wait: WaitOpt = True,
+    max_waits: WaitOpt = None,
     max_memory: MemOpt = None,
 ) -> None:
     """Component-wise Lipschitz constants L_x, L_v, L_w under u = K x + c (needs K)."""
     from .design import step_lipschitz
 
     def go() -> None:
-        with _load_for_step(spec, output, wait, max_memory) as (_, plant, d):
+        with _load_for_step(spec, output, max_waits, max_memory) as (_, plant, d):
             with out.status("sampling the Jacobian blocks over X x U x W ..."):
                 d = step_lipschitz(d, plant, method)
             _print_lipschitz(d)
@@ -196,7 +198,7 @@ def design_tubes(
     spec: SpecArg,
     output: ArtOpt = Path("design.h5"),
     horizon: Annotated[int | None, typer.Option(help="Override mpc.horizon.")] = None,
-    wait: WaitOpt = True,
+    max_waits: WaitOpt = None,
     max_memory: MemOpt = None,
 ) -> None:
     """F(j), R(j) and the tightened constraints Z_π(j), j = 0..N_p (needs the L tables)."""
@@ -206,7 +208,7 @@ def design_tubes(
     def go() -> None:
         if horizon is not None:
             check_count("design tubes --horizon", horizon, 1)
-        with _load_for_step(spec, output, wait, max_memory) as (_, _, d):
+        with _load_for_step(spec, output, max_waits, max_memory) as (_, _, d):
             d = step_tubes(d, horizon)
             _print_tubes(d)
             _save(output, d)
@@ -218,14 +220,14 @@ def design_tubes(
 def design_setpoints(
     spec: SpecArg,
     output: ArtOpt = Path("design.h5"),
-    wait: WaitOpt = True,
+    max_waits: WaitOpt = None,
     max_memory: MemOpt = None,
 ) -> None:
     """The convex polytope Y_t of feasible setpoints (needs K, P and the tubes)."""
     from .design import step_setpoints
 
     def go() -> None:
-        with _load_for_step(spec, output, wait, max_memory) as (_, plant, d):
+        with _load_for_step(spec, output, max_waits, max_memory) as (_, plant, d):
             with out.status("computing Y_t ..."):
                 d = step_setpoints(d, plant, out.print)
             s = d.setpoints
@@ -250,7 +252,7 @@ def design_all_cmd(
             "on the four-tank) instead of the quick sampled checks."
         ),
     ] = False,
-    wait: WaitOpt = True,
+    max_waits: WaitOpt = None,
     max_memory: MemOpt = None,
 ) -> None:
     """The whole pipeline with the appendix's iteration (another ζ, a smaller candidate
@@ -273,7 +275,7 @@ def design_all_cmd(
         check_output(output, "--output", create_parents=True, not_same_as=(spec,))
         s = load_spec(spec)
         _check_memory(design_memory(s), max_memory)
-        stack.enter_context(_writing(output, wait))
+        stack.enter_context(_writing(output, max_waits))
         with out.status("designing ...") as status:
 
             def report(msg: str) -> None:
@@ -406,7 +408,7 @@ def verify(
             min=1,
         ),
     ] = 5_000_000,
-    wait: WaitOpt = True,
+    max_waits: WaitOpt = None,
 ) -> None:
     """Check every numerically checkable assumption of the paper; exit 1 if any fails.
 
@@ -434,7 +436,7 @@ def verify(
                 d, certify=certify, strict=strict, max_boxes=max_boxes, progress=status.update
             )
         if report is not None:
-            with _writing(report, wait, "--report"), atomic_path(report) as tmp:
+            with _writing(report, max_waits, "--report"), atomic_path(report) as tmp:
                 issued = datetime.now(UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
                 text = render_report(v, str(artifact), file_sha256(artifact), issued)
                 tmp.write_text(text, encoding="utf-8")
@@ -628,7 +630,7 @@ def simulate(
         "results.h5"
     ),
     plots: Annotated[Path | None, typer.Option(help="Write Fig. 1-3 PNGs to this folder.")] = None,
-    wait: WaitOpt = True,
+    max_waits: WaitOpt = None,
     max_memory: MemOpt = None,
 ) -> None:
     """Run the robust MPC for tracking in closed loop with the perturbed plant: one run (the
@@ -697,7 +699,7 @@ def simulate(
         why = start_outside_box(s, x_init)
         if why:
             raise RnmpctError(f"--x0: {why}: start inside X (the hard state constraints)")
-        stack.enter_context(_writing(output, wait))  # before any output of the run
+        stack.enter_context(_writing(output, max_waits))  # before any output of the run
         for yt, ys in unreachable_targets(d, y_t):
             err.print(
                 Text(

@@ -477,8 +477,8 @@ def test_design_refuses_sizes_beyond_the_limits_before_work(tmp_path: Path) -> N
 
 
 def test_a_second_writer_of_one_output_waits_or_fails(tmp_path: Path) -> None:
-    """While another process holds the lock of r.h5: --no-wait fails at once (exit 2, one
-    line, nothing written); the default waits, says so once, and writes once it is free."""
+    """While another process holds the lock of r.h5: --max-waits 0 fails at once (exit 2,
+    one line, nothing written); the default waits, says so once, and writes once free."""
     import multiprocessing as mp
 
     from rnmpct_cli.io.atomic import output_lock
@@ -496,7 +496,7 @@ def test_a_second_writer_of_one_output_waits_or_fails(tmp_path: Path) -> None:
     assert mine.recv() == "held"
     art = ROOT / "artifacts" / "four_tank.h5"
     try:
-        res = run("simulate", art, "--steps", "3", "-o", "r.h5", "--no-wait", cwd=tmp_path)
+        res = run("simulate", art, "--steps", "3", "-o", "r.h5", "--max-waits", "0", cwd=tmp_path)
         assert_user_error(res, "r.h5", f"another process (pid {holder.pid})")
         assert _listing(tmp_path) == [".r.h5.lock"]  # the holder's
         proc = subprocess.Popen(

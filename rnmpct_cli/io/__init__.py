@@ -1,7 +1,7 @@
 """Files: the design artifact (HDF5), its comparison, content digests and atomic writes."""
 
 from .artifact import SCHEMA_VERSION, load_design, save_design
-from .atomic import LockPolicy, atomic_path, check_output, file_sha256, lock_path, output_lock
+from .atomic import atomic_path, check_output, file_sha256, lock_path, output_lock
 from .diff import diff_artifacts
 from .digest import DigestCheck, DigestStatus, check_digest, verify_digest, write_digest
 
@@ -9,7 +9,6 @@ __all__ = [
     "SCHEMA_VERSION",
     "DigestCheck",
     "DigestStatus",
-    "LockPolicy",
     "atomic_path",
     "check_digest",
     "check_output",

@@ -8,7 +8,6 @@ the temporary file is removed and the target is left as it was.
 from __future__ import annotations
 
 import contextlib
-import enum
 import glob
 import hashlib
 import os
@@ -74,15 +73,6 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
         raise
 
 
-class LockPolicy(enum.Enum):
-    """What a writer does when another process holds the lock of its output."""
-
-    WAIT = "wait"
-    """Say so in one line, then wait until the other writer is done (however long)."""
-    FAIL = "fail"
-    """Refuse at once (:class:`~rnmpct_cli.errors.OutputError`, exit code 2)."""
-
-
 def lock_path(path: str | os.PathLike[str]) -> Path:
     """The lock file of an output: ``.NAME.lock`` beside it.
 
@@ -111,7 +101,7 @@ def _holder(fd: int) -> str:
 @contextlib.contextmanager
 def output_lock(
     path: str | os.PathLike[str],
-    policy: LockPolicy = LockPolicy.WAIT,
+    max_waits: int | None = None,
     notify: Callable[[str], None] | None = None,
     option: str = "--output",
 ) -> Iterator[None]:
@@ -119,19 +109,22 @@ def output_lock(
 
     Two processes writing one output (two ``rnmpct design all -o X``) are serialised: the
     lock is :func:`fcntl.flock` on the sidecar ``.NAME.lock`` (:func:`lock_path`), which
-    holds the holder's PID. The second writer, by ``policy``, waits (after one line through
-    ``notify``) or fails at once; neither decides by elapsed time. The lock file is removed
-    on release; one left by a killed holder (the kernel drops its lock) is taken over and
-    removed by the next writer. Without ``fcntl`` (not POSIX) nothing is locked.
+    holds the holder's PID. A writer that finds the lock held waits until it is released
+    (after one line through ``notify``), for at most ``max_waits`` other writers in turn,
+    then fails; ``max_waits = 0`` fails at once. The policy counts writers, never seconds:
+    no outcome depends on elapsed time. The lock file is removed on release; one left by a
+    killed holder (the kernel drops its lock) is taken over and removed by the next writer.
+    Without ``fcntl`` (not POSIX) nothing is locked.
 
     Parameters
     ----------
     path : path-like
-        The output file (its directory must exist, or is created).
-    policy : LockPolicy
-        Wait for the other writer, or fail.
+        The output file (its directory is created if missing).
+    max_waits : int or None
+        How many other writers to wait for, one after the other, before failing; None:
+        any number (wait until the output is free).
     notify : callable or None
-        Called with one line when the writer has to wait.
+        Called with one line when the writer has to wait (once).
     option : str
         Names the output in the message.
 
@@ -143,7 +136,7 @@ def output_lock(
     Raises
     ------
     OutputError
-        With ``LockPolicy.FAIL``, when another process holds the lock.
+        When the lock is held and ``max_waits`` other writers were waited for already.
     """
     if fcntl is None:  # pragma: no cover - Windows
         yield
@@ -153,7 +146,7 @@ def output_lock(
     target = Path(path)
     lock = lock_path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
-    told = False
+    waits = 0
     while True:
         fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666 & ~_umask())
         try:
@@ -161,14 +154,15 @@ def output_lock(
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
                 pid = _holder(fd)
-                if policy is LockPolicy.FAIL:
+                if max_waits is not None and waits >= max_waits:
+                    after = f" after waiting for {waits} other writer(s)" if waits else ""
                     raise OutputError(
-                        f"{option}: {target} is being written by another process (pid {pid}); "
-                        "rerun when it is done (or without --no-wait to wait for it)"
+                        f"{option}: {target} is being written by another process (pid {pid})"
+                        f"{after}; rerun when it is done, or raise --max-waits"
                     ) from None
-                if notify is not None and not told:
+                if notify is not None and waits == 0:
                     notify(f"waiting for pid {pid}, which is writing {target} ...")
-                    told = True
+                waits += 1
                 fcntl.flock(fd, fcntl.LOCK_EX)
             try:  # the file may have been removed (released) while we waited: retry
                 same = os.stat(lock).st_ino == os.fstat(fd).st_ino

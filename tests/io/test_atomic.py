@@ -127,21 +127,21 @@ def _holder(target) -> _Holder:
     return _Holder(target)
 
 
-def test_a_second_writer_fails_at_once_with_fail_policy(tmp_path) -> None:
+def test_a_second_writer_fails_at_once_with_no_waits(tmp_path) -> None:
     from rnmpct_cli.errors import OutputError
-    from rnmpct_cli.io.atomic import LockPolicy, lock_path, output_lock
+    from rnmpct_cli.io.atomic import lock_path, output_lock
 
     target = tmp_path / "out.h5"
     proc = _holder(target)
     try:
         assert lock_path(target).read_text() == str(proc.pid)
         with pytest.raises(OutputError, match=rf"another process \(pid {proc.pid}\)"):
-            with output_lock(target, LockPolicy.FAIL):
+            with output_lock(target, max_waits=0):
                 pytest.fail("took a lock another process holds")
     finally:
         assert proc.release() == 0
     assert not lock_path(target).exists()  # released and removed
-    with output_lock(target, LockPolicy.FAIL):  # free now
+    with output_lock(target, max_waits=0):  # free now
         assert lock_path(target).read_text() == str(os.getpid())
     assert list(tmp_path.iterdir()) == []
 
@@ -149,7 +149,7 @@ def test_a_second_writer_fails_at_once_with_fail_policy(tmp_path) -> None:
 def test_a_second_writer_waits_after_one_message(tmp_path) -> None:
     import threading
 
-    from rnmpct_cli.io.atomic import LockPolicy, output_lock
+    from rnmpct_cli.io.atomic import output_lock
 
     target = tmp_path / "out.h5"
     proc = _holder(target)
@@ -157,7 +157,7 @@ def test_a_second_writer_waits_after_one_message(tmp_path) -> None:
     got = threading.Event()
 
     def second() -> None:
-        with output_lock(target, LockPolicy.WAIT, notify=said.append):
+        with output_lock(target, notify=said.append):
             got.set()
 
     th = threading.Thread(target=second)
@@ -178,13 +178,38 @@ def test_a_second_writer_waits_after_one_message(tmp_path) -> None:
 def test_a_lock_file_of_a_killed_holder_is_taken_over_and_removed(tmp_path) -> None:
     import signal
 
-    from rnmpct_cli.io.atomic import LockPolicy, lock_path, output_lock
+    from rnmpct_cli.io.atomic import lock_path, output_lock
 
     target = tmp_path / "out.h5"
     proc = _holder(target)
     os.kill(proc.pid, signal.SIGKILL)
     proc.proc.join()
     assert lock_path(target).exists()  # left behind, but no longer locked
-    with output_lock(target, LockPolicy.FAIL):
+    with output_lock(target, max_waits=0):
         pass
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_writer_with_one_wait_allowed_gets_the_lock_after_one_writer(tmp_path) -> None:
+    import threading
+
+    from rnmpct_cli.io.atomic import lock_path, output_lock
+
+    target = tmp_path / "out.h5"
+    first = _holder(target)
+    said: list[str] = []
+    held: list[str] = []
+
+    def second() -> None:
+        with output_lock(target, max_waits=1, notify=said.append):
+            held.append(lock_path(target).read_text())
+
+    th = threading.Thread(target=second)
+    th.start()
+    while not said:
+        th.join(0.05)
+    assert not held  # waiting: the first writer still holds it
+    assert first.release() == 0
+    th.join()
+    assert held == [str(os.getpid())] and len(said) == 1
     assert list(tmp_path.iterdir()) == []
