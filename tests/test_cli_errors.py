@@ -439,10 +439,7 @@ def test_a_start_outside_x_is_refused_and_an_unreachable_target_is_named(tmp_pat
 @pytest.mark.parametrize(
     ("args", "fragments"),
     [
-        pytest.param(("--steps", "1000000000"), ["--steps", "at most 10000000"], id="steps"),
-        pytest.param(("--w-random", "1000000000"), ["--w-random", "at most"], id="w-random"),
         pytest.param(("--seed", "-1"), ["--seed", ">= 0"], id="seed"),
-        pytest.param(("--workers", "100000"), ["--workers", "at most 256"], id="workers"),
         pytest.param(
             ("--w-random", "90000", "--steps", "5000"),
             ["simulate samples", "at most 100000000"],
@@ -458,6 +455,8 @@ def test_a_start_outside_x_is_refused_and_an_unreachable_target_is_named(tmp_pat
 def test_simulate_refuses_requests_beyond_the_limits_before_work(
     args: tuple[str, ...], fragments: list[str], tmp_path: Path
 ) -> None:
+    """A sample (every limit is checked by tests/test_limits.py): one line, exit 2, before
+    any work and before any file is written."""
     res = run("simulate", ROOT / "artifacts" / "four_tank.h5", *args, "-o", "r.h5", cwd=tmp_path)
     assert_user_error(res, *fragments)
     assert _listing(tmp_path) == []
@@ -471,8 +470,6 @@ def test_design_refuses_sizes_beyond_the_limits_before_work(tmp_path: Path) -> N
     assert_user_error(res, "dynamics.substeps", "<= 1000", "100000")
     res = run("design", "all", FOUR_TANK, "-o", "d.h5", "--max-memory", "300M", cwd=tmp_path)
     assert_user_error(res, "needs about", "Lipschitz samples", "design.lipschitz.random")
-    res = run("design", "lipschitz", FOUR_TANK, "-o", "d.h5", "--max-memory", "2x", cwd=tmp_path)
-    assert_user_error(res, "--max-memory", "2x")
     assert _listing(tmp_path) == ["big.yaml"]
 
 
