@@ -47,11 +47,13 @@ from .errors import (
     DesignError,
     DesignFailure,
     MissingDependencyError,
+    ResourceError,
     ResultsError,
     RnmpctError,
     SpecError,
 )
 from .io import diff_artifacts, load_design, save_design
+from .limits import LIMITS, check_memory, design_memory, simulate_memory
 from .model import (
     Plant,
     PlantSpec,
@@ -89,6 +91,7 @@ from .verify import (
 )
 
 __all__ = [
+    "LIMITS",
     "ArtifactError",
     "Capacity",
     "Check",
@@ -102,6 +105,7 @@ __all__ = [
     "PlantServer",
     "PlantSpec",
     "Polytope",
+    "ResourceError",
     "Results",
     "ResultsError",
     "RnmpctError",
@@ -118,10 +122,12 @@ __all__ = [
     "build_plant",
     "certified_level",
     "certify_design",
+    "check_memory",
     "constant_w_scenarios",
     "design_all",
     "design_and_verify",
     "design_from_tables",
+    "design_memory",
     "diagnose",
     "diff_artifacts",
     "export_results",
@@ -137,6 +143,7 @@ __all__ = [
     "run_verification",
     "save_design",
     "simulate",
+    "simulate_memory",
     "spec_from_casadi",
     "spec_from_dict",
     "spec_to_yaml",

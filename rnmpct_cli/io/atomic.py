@@ -12,8 +12,13 @@ import glob
 import hashlib
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+
+try:  # POSIX; elsewhere outputs are not locked (documented in output_lock)
+    import fcntl
+except ImportError:  # pragma: no cover - Windows
+    fcntl = None  # type: ignore[assignment]
 
 
 def _umask() -> int:
@@ -66,6 +71,117 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def lock_path(path: str | os.PathLike[str]) -> Path:
+    """The lock file of an output: ``.NAME.lock`` beside it.
+
+    Parameters
+    ----------
+    path : path-like
+        The output file.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    target = Path(path)
+    return target.parent / f".{target.name}.lock"
+
+
+def _holder(fd: int) -> str:
+    """The PID written in an open lock file (``"?"`` when unreadable or empty)."""
+    try:
+        text = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+    except OSError:
+        return "?"
+    return text if text.isdigit() else "?"
+
+
+@contextlib.contextmanager
+def output_lock(
+    path: str | os.PathLike[str],
+    max_waits: int | None = None,
+    notify: Callable[[str], None] | None = None,
+    option: str = "--output",
+) -> Iterator[None]:
+    """Hold the exclusive lock of an output while a command reads, computes and writes it.
+
+    Two processes writing one output (two ``rnmpct design all -o X``) are serialised: the
+    lock is :func:`fcntl.flock` on the sidecar ``.NAME.lock`` (:func:`lock_path`), which
+    holds the holder's PID. A writer that finds the lock held waits until it is released
+    (after one line through ``notify``), for at most ``max_waits`` other writers in turn,
+    then fails; ``max_waits = 0`` fails at once. The policy counts writers, never seconds:
+    no outcome depends on elapsed time. The lock file is removed on release; one left by a
+    killed holder (the kernel drops its lock) is taken over and removed by the next writer.
+    Without ``fcntl`` (not POSIX) nothing is locked.
+
+    Parameters
+    ----------
+    path : path-like
+        The output file (its directory is created if missing).
+    max_waits : int or None
+        How many other writers to wait for, one after the other, before failing; None:
+        any number (wait until the output is free).
+    notify : callable or None
+        Called with one line when the writer has to wait (once).
+    option : str
+        Names the output in the message.
+
+    Yields
+    ------
+    None
+        While the lock is held.
+
+    Raises
+    ------
+    OutputError
+        When the lock is held and ``max_waits`` other writers were waited for already.
+    """
+    if fcntl is None:  # pragma: no cover - Windows
+        yield
+        return
+    from ..errors import OutputError
+
+    target = Path(path)
+    lock = lock_path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    waits = 0
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666 & ~_umask())
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                pid = _holder(fd)
+                if max_waits is not None and waits >= max_waits:
+                    after = f" after waiting for {waits} other writer(s)" if waits else ""
+                    raise OutputError(
+                        f"{option}: {target} is being written by another process (pid {pid})"
+                        f"{after}; rerun when it is done, or raise --max-waits"
+                    ) from None
+                if notify is not None and waits == 0:
+                    notify(f"waiting for pid {pid}, which is writing {target} ...")
+                waits += 1
+                fcntl.flock(fd, fcntl.LOCK_EX)
+            try:  # the file may have been removed (released) while we waited: retry
+                same = os.stat(lock).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+        except BaseException:
+            os.close(fd)
+            raise
+        if same:
+            break
+        os.close(fd)
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode("ascii"), 0)
+        yield
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(lock)
+        os.close(fd)  # releases the lock
 
 
 def _alive(pid: int) -> bool:

@@ -29,6 +29,7 @@ import numpy as np
 import yaml
 
 from ..errors import SpecError
+from ..limits import MAX_BOUND, spec_limit
 from .expr import CONSTANTS, FUNCTIONS, ExpressionError, parse_expression
 from .integrators import INTEGRATORS
 
@@ -699,11 +700,16 @@ class _Node:
         return v
 
     def integer(self, *, minimum: int = 1) -> int:
+        """An integer >= ``minimum`` and, for a size option, <= its maximum in
+        :data:`~rnmpct_cli.limits.LIMITS` (looked up by this node's schema path)."""
         v = self.value
         if isinstance(v, bool) or not isinstance(v, int):
             raise self.fail(f"expected an integer >= {minimum}, got {_kind(v)}")
         if v < minimum:
             raise self.fail(f"expected an integer >= {minimum}, got {v}")
+        top = spec_limit(re.sub(r"\[\d+\]", "[]", self.path))
+        if top is not None and v > top.maximum:
+            raise self.fail(f"expected an integer <= {top.maximum} ({top.why}), got {v}")
         return int(v)
 
     def string(self) -> str:
@@ -925,7 +931,8 @@ def parse_spec(text: str, source: str = "spec") -> PlantSpec:
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark is not None else "(file)"
-        raise SpecError(where, f"invalid YAML: {getattr(exc, 'problem', exc)}", source) from None
+        problem = " ".join(str(getattr(exc, "problem", None) or exc).split())  # one line
+        raise SpecError(where, f"invalid YAML: {problem}", source) from None
     root = _Node(data, "", source)
     root.fields(optional=frozenset({"design"}))  # a missing design has its own message
     name = root.child("name").string()
@@ -1087,6 +1094,7 @@ def _variables(node: _Node, *, bound: bool = False, expr: bool = False) -> list[
         unit = item.child("unit").string()
         desc = item.child("description").string() if item.has("description") else ""
         b = item.child("bound").number(nonneg=True) if bound else 0.0
+        _bounded(item.child("bound"), np.array([b]))
         e = item.child("expr").value if expr else ""
         out.append(_Var(name, unit, desc, b, e))
     return out
@@ -1171,10 +1179,19 @@ def _dynamics(node: _Node, states: list[_Var], symbols: dict[str, Any]) -> Dynam
     return Dynamics(kind, exprs, integrator, Ts, substeps, time_unit)
 
 
+def _bounded(node: _Node, values: np.ndarray) -> np.ndarray:
+    big = np.flatnonzero(np.abs(values) > MAX_BOUND)
+    if big.size:
+        i = int(big[0])
+        where = node.child(i) if values.ndim and isinstance(node.value, list) else node
+        raise where.fail(f"{values[i]:g} is too large (above {MAX_BOUND:g}): rescale the variable")
+    return values
+
+
 def _box(node: _Node, size: int) -> tuple[np.ndarray, np.ndarray]:
     node.fields()
-    lo = node.child("min").vector(size)
-    hi = node.child("max").vector(size)
+    lo = _bounded(node.child("min"), node.child("min").vector(size))
+    hi = _bounded(node.child("max"), node.child("max").vector(size))
     bad = np.flatnonzero(lo >= hi)
     if bad.size:
         i = int(bad[0])
