@@ -555,7 +555,7 @@ def simulate(
     output: Annotated[Path, typer.Option("-o", "--output", help="Results file (HDF5).")] = Path(
         "results.h5"
     ),
-    plots: Annotated[Path | None, typer.Option(help="Write Fig. 1-3 PNGs to this folder.")] = None,
+    plots: Annotated[Path | None, typer.Option(help="Write Fig. 1-4 PNGs to this folder.")] = None,
 ) -> None:
     """Run the robust MPC for tracking in closed loop with the perturbed plant: one run (the
     spec's scenario by default) or sweeps over perturbations, with a summary per run."""
@@ -704,13 +704,14 @@ def _print_runs(d, results, plots: Path | None) -> int:
             highlight=False,
         )
     if plots is not None:
-        from .sim.plots import plot_inputs, plot_setpoints, plot_states
+        from .sim.plots import plot_inputs, plot_outputs, plot_setpoints, plot_states
 
         plots.mkdir(parents=True, exist_ok=True)
         for f in (
-            plot_setpoints(d, plots / "fig1_setpoints.png"),
+            plot_setpoints(d, plots / "fig1_setpoints.png", results),
             plot_states(d, results, plots / "fig2_states.png"),
             plot_inputs(d, results, plots / "fig3_inputs.png"),
+            plot_outputs(d, results, plots / "fig4_outputs.png"),
         ):
             out.print(f"wrote {f}")
     if worst > 0:
