@@ -6,6 +6,7 @@ on stderr and exits with code 2; failed verification checks exit with code 1.
 
 from __future__ import annotations
 
+import os
 import shlex
 import sys
 from collections.abc import Callable
@@ -19,6 +20,8 @@ from rich.markup import escape
 from rich.table import Table
 from rich.text import Text
 
+from ._format import number_text as num
+from ._format import vector_text
 from .errors import DesignError, RnmpctError
 
 app = typer.Typer(
@@ -36,8 +39,15 @@ design_app = typer.Typer(
 )
 app.add_typer(design_app, name="design")
 
-out = Console(width=None if sys.stdout.isatty() else 160)
-err = Console(stderr=True, width=None if sys.stderr.isatty() else 160)
+
+def _console_width(stream) -> int | None:
+    """The terminal's width on a terminal or when ``COLUMNS`` is set (rich reads both),
+    else 160 columns (a log file or a pipe)."""
+    return None if stream.isatty() or os.environ.get("COLUMNS", "").isdigit() else 160
+
+
+out = Console(width=_console_width(sys.stdout))
+err = Console(stderr=True, width=_console_width(sys.stderr))
 T = TypeVar("T")
 
 SpecArg = Annotated[Path, typer.Argument(help="Plant spec (YAML).", show_default=False)]
@@ -113,11 +123,12 @@ def design_terminal(
         _, plant, d = _load_for_step(spec, output)
         if d.gain is None or regain or zeta is not None:
             d = step_gain(d, plant, zeta)
-            out.print(f"K, P: {d.gain.source} ({d.gain.status}), zeta = {d.gain.zeta:g}")
+            out.print(f"K, P: {d.gain.source} ({d.gain.status}), zeta = {num(d.gain.zeta, 'g')}")
         if d.setpoints is not None:
             d = step_level(d, plant)
             out.print(
-                f"rho = {d.level.rho:.6g}, rho_Omega = {d.level.rho_omega:.6g} ({d.level.status})"
+                f"rho = {num(d.level.rho, '.6g')}, rho_Omega = "
+                f"{num(d.level.rho_omega, '.6g')} ({d.level.status})"
             )
         else:
             out.print(
@@ -177,8 +188,8 @@ def design_setpoints(spec: SpecArg, output: ArtOpt = Path("design.h5")) -> None:
             d = step_setpoints(d, plant, out.print)
         s = d.setpoints
         out.print(
-            f"Y_t: {len(s.polytope.b)} faces, area {s.area:.4g} "
-            f"({100 * s.area / s.admissible_area:.1f}% of the admissible region)"
+            f"Y_t: {len(s.polytope.b)} faces, area {num(s.area)} "
+            f"({num(100 * s.area / s.admissible_area, '.1f')}% of the admissible region)"
         )
         _save(output, d)
 
@@ -276,13 +287,13 @@ def design_diagnose(
             cap = perturbation_capacity(
                 s, tol=tol, max_attempts=attempts, check=failed_checks, report=report
             )
-        w = ", ".join(f"{v:.4g}" for v in cap.s_star * cap.w_bar)
+        w = ", ".join(f"{num(v)}" for v in cap.s_star * cap.w_bar)
         done = (
             "" if cap.converged else f" (budget of {cap.attempts} attempts spent: raise --attempts)"
         )
-        out.print(Text(f"s* = {cap.s_star:.4g}: w_bar = [{w}] designs{done}"))
+        out.print(Text(f"s* = {num(cap.s_star)}: w_bar = [{w}] designs{done}"))
         if cap.reason is not None:
-            out.print(Text(f"at s = {cap.s_fail:.4g}: {cap.reason.value}: {cap.message}"))
+            out.print(Text(f"at s = {num(cap.s_fail)}: {cap.reason.value}: {cap.message}"))
 
     _run(go)
 
@@ -298,13 +309,11 @@ def _print_checks(v) -> int:
     summary; returns the exit code (1 if a check failed)."""
     from .verify import Evidence
 
-    table = Table(title="verification")
-    for col in ("check", "reference", "result", "margin", "evidence", "how"):
-        table.add_column(col)
+    table = _table("verification", "check", "reference", "result", "margin", "evidence", "how")
     for c in v.checks:
         res = "[green]PASS[/]" if c.passed else "[bold red]FAIL[/]"
         ev = f"[yellow]{c.evidence}[/]" if c.evidence is Evidence.SAMPLED else str(c.evidence)
-        table.add_row(c.name, escape(c.reference), res, f"{c.margin:.4g}", ev, escape(c.method))
+        table.add_row(escape(c.name), escape(c.reference), res, num(c.margin), ev, escape(c.method))
     out.print(table)
     if not v.passed:
         err.print(Text(v.summary(), style="bold red"))
@@ -375,27 +384,39 @@ def verify(
         raise typer.Exit(code)
 
 
-def _matrix_table(
-    title: str, M: np.ndarray, rows: list[str], cols: list[str], fmt: str = "{:.4f}"
-) -> Table:
-    t = Table(title=title)
-    t.add_column("")
-    for c in cols:
-        t.add_column(c, justify="right")
-    for name, row in zip(rows, np.atleast_2d(M), strict=True):
-        t.add_row(name, *[fmt.format(v) for v in row])
+def _table(title: str, *columns: str, right: tuple[str, ...] = ()) -> Table:
+    """A table whose cells wrap and fold at any width, never cut with an ellipsis; the
+    columns named in ``right`` right-justified. The title and the headers are plain text
+    (no rich markup)."""
+    t = Table(title=escape(title))
+    for c in columns:
+        t.add_column(escape(c), justify="right" if c in right else "left", overflow="fold")
     return t
+
+
+def _matrix_table(
+    title: str, M: np.ndarray, rows: list[str], cols: list[str], spec: str = ".4f"
+) -> Table:
+    t = _table(title, "", *cols, right=tuple(cols))
+    for name, row in zip(rows, np.atleast_2d(M), strict=True):
+        t.add_row(escape(name), *[num(v, spec) for v in row])
+    return t
+
+
+#: Vertices of Y_t that ``inspect`` lists once: every coordinate within this fraction of the
+#: largest side of the vertices' bounding box.
+VERTEX_RTOL = 1e-6
 
 
 def _print_lipschitz(d) -> None:
     s, lt = d.spec, d.lipschitz
     xs = [v.name for v in s.states]
-    out.print(_matrix_table(f"L_x ({lt.method}, margin {lt.margin:g})", lt.L_x, xs, xs))
+    out.print(_matrix_table(f"L_x ({lt.method}, margin {num(lt.margin, 'g')})", lt.L_x, xs, xs))
     out.print(_matrix_table("L_v", lt.L_v, xs, [v.name for v in s.inputs]))
     out.print(_matrix_table("L_w", lt.L_w, xs, [v.name for v in s.perturbations]))
     out.print(
         f"{lt.n_samples} samples ({lt.n_vertices} vertices, {lt.n_grid} grid, "
-        f"{lt.n_random} random), {lt.n_local} local maximisations, {lt.seconds:.1f} s"
+        f"{lt.n_random} random), {lt.n_local} local maximisations, {num(lt.seconds, '.1f')} s"
     )
 
 
@@ -403,8 +424,8 @@ def _print_tubes(d) -> None:
     tb = d.tubes
     xs = [v.name for v in d.spec.states]
     js = [str(j) for j in range(tb.horizon + 1)]
-    out.print(_matrix_table("F(j) half-widths", tb.F.T, xs, js, "{:.5f}"))
-    out.print(_matrix_table("R(j) half-widths", tb.R.T, xs, js, "{:.5f}"))
+    out.print(_matrix_table("F(j) half-widths", tb.F.T, xs, js, ".5f"))
+    out.print(_matrix_table("R(j) half-widths", tb.R.T, xs, js, ".5f"))
 
 
 @app.command()
@@ -433,36 +454,46 @@ def inspect(artifact: ArtArg) -> None:
             _print_tubes(d)
         if d.gain is not None:
             g = d.gain
-            out.print(_matrix_table(f"K ({g.source}, zeta={g.zeta:g}, {g.status})", g.K, us, xs))
+            out.print(
+                _matrix_table(f"K ({g.source}, zeta={num(g.zeta, 'g')}, {g.status})", g.K, us, xs)
+            )
             out.print(_matrix_table("P", g.P, xs, xs))
             out.print(
-                f"LMI residuals (<= 0 holds): contraction {g.residual_contraction_vertices:.3g}"
-                f" at {g.n_vertices} vertices, {g.residual_contraction_check:.3g} at "
-                f"{g.n_check} check points; decrease {g.residual_decrease_vertices:.3g} / "
-                f"{g.residual_decrease_check:.3g}"
+                "LMI residuals (<= 0 holds): contraction "
+                f"{num(g.residual_contraction_vertices, '.3g')} at {g.n_vertices} vertices, "
+                f"{num(g.residual_contraction_check, '.3g')} at "
+                f"{g.n_check} check points; decrease {num(g.residual_decrease_vertices, '.3g')} / "
+                f"{num(g.residual_decrease_check, '.3g')}"
             )
         if d.level is not None:
             lv = d.level
             out.print(
-                f"rho = {lv.rho:.6g}, rho_Omega = {lv.rho_omega:.6g} ({lv.status}); "
-                f"margins: Omega in Z {lv.margin_omega_in_Z:.3g}, X_f in Z "
-                f"{lv.margin_xf_in_Z:.3g}, invariance {lv.margin_invariance:.3g}, "
-                f"decrease {lv.margin_decrease:.3g}"
+                f"rho = {num(lv.rho, '.6g')}, rho_Omega = {num(lv.rho_omega, '.6g')} "
+                f"({lv.status}); "
+                f"margins: Omega in Z {num(lv.margin_omega_in_Z, '.3g')}, X_f in Z "
+                f"{num(lv.margin_xf_in_Z, '.3g')}, invariance {num(lv.margin_invariance, '.3g')}, "
+                f"decrease {num(lv.margin_decrease, '.3g')}"
             )
         if d.setpoints is not None:
             sp = d.setpoints
             ys = [v.name for v in s.outputs]
+            V = sp.polytope.distinct_vertices(VERTEX_RTOL)
+            n_all = len(sp.polytope.vertices)
             out.print(
                 _matrix_table(
                     "Y_t vertices",
-                    sp.polytope.vertices,
-                    [str(i) for i in range(len(sp.polytope.vertices))],
+                    V,
+                    [str(i) for i in range(len(V))],
                     ys,
                 )
             )
             out.print(
-                f"Y_t: {len(sp.polytope.b)} faces, area {sp.area:.4g}, admissible region "
-                f"{sp.admissible_area:.4g} ({100 * sp.area / sp.admissible_area:.1f}%)"
+                f"{len(V)} distinct vertices of {n_all} stored (those within "
+                f"{num(VERTEX_RTOL, 'g')} x the largest side of their bounding box listed once)"
+            )
+            out.print(
+                f"Y_t: {len(sp.polytope.b)} faces, area {num(sp.area)}, admissible region "
+                f"{num(sp.admissible_area)} ({num(100 * sp.area / sp.admissible_area, '.1f')}%)"
             )
 
     _run(go)
@@ -481,7 +512,7 @@ def diff(
     def go() -> int:
         rows = diff_artifacts(a, b, rtol=rtol, atol=atol)
         if not rows:
-            out.print(f"no difference (rtol={rtol:g}, atol={atol:g})")
+            out.print(f"no difference (rtol={num(rtol, 'g')}, atol={num(atol, 'g')})")
             return 0
         for name, what in rows:
             err.print(Text(f"differs: {name}: {what}"))
@@ -607,15 +638,17 @@ def simulate(
         wv = _floats(w, "--w", s.r) if w is not None else None
         if wv is not None and (big := np.abs(wv) > s.w_bar * (1 + 1e-12)).any():
             i = int(np.flatnonzero(big)[0])
-            raise RnmpctError(f"--w: |w[{i}]| = {abs(wv[i]):g} exceeds its bound {s.w_bar[i]:g}")
+            raise RnmpctError(
+                f"--w: |w[{i}]| = {num(abs(wv[i]), 'g')} exceeds its bound {num(s.w_bar[i], 'g')}"
+            )
         why = start_outside_box(s, x_init)
         if why:
             raise RnmpctError(f"--x0: {why}: start inside X (the hard state constraints)")
         for yt, ys in unreachable_targets(d, y_t):
             err.print(
                 Text(
-                    f"warning: the target y_t = {np.round(yt, 6).tolist()} lies outside Y_t: "
-                    f"the loop tracks y_s* = {np.round(ys, 6).tolist()} instead (the closest "
+                    f"warning: the target y_t = {vector_text(yt)} lies outside Y_t: "
+                    f"the loop tracks y_s* = {vector_text(ys)} instead (the closest "
                     "point of Y_t in the T-norm)"
                 )
             )
@@ -665,30 +698,31 @@ def _statuses(counts: dict[str, int]) -> str:
 def _print_runs(d, results, plots: Path | None) -> int:
     from .sim import summary
 
-    table = Table(title="closed loop (violations of the hard constraints must be <= 0)")
-    for col in (
+    cols = (  # two-line headers: the numbers stay whole down to 80 columns
         "run",
-        "max x viol.",
-        "max u viol.",
-        "|y(T) - y_s*|",
-        "|y_s(T) - y_s*|",
-        "mean ms",
-        "p95 ms",
+        "max x\nviol.",
+        "max u\nviol.",
+        "|y(T) -\ny_s*|",
+        "|y_s(T)\n- y_s*|",
+        "mean\nms",
+        "p95\nms",
         "statuses",
-    ):
-        table.add_column(col, justify="right" if col != "run" else "left")
+    )
+    table = _table(
+        "closed loop (violations of the hard constraints must be <= 0)", *cols, right=cols[1:-1]
+    )
     worst = -np.inf
     rows = [summary(r, d) for r in results]
     for r, sm in zip(results, rows, strict=True):
         worst = max(worst, sm["x_violation"], sm["u_violation"])
         table.add_row(
-            r.name,
-            f"{sm['x_violation']:.3g}",
-            f"{sm['u_violation']:.3g}",
-            f"{sm['final_output_distance']:.2e}",
-            f"{sm['final_ys_distance']:.2e}",
-            f"{1e3 * sm['solve_time_mean']:.2f}",
-            f"{1e3 * sm['solve_time_p95']:.2f}",
+            escape(r.name),
+            num(sm["x_violation"], ".3g"),
+            num(sm["u_violation"], ".3g"),
+            num(sm["final_output_distance"], ".2e"),
+            num(sm["final_ys_distance"], ".2e"),
+            num(1e3 * sm["solve_time_mean"], ".2f"),
+            num(1e3 * sm["solve_time_p95"], ".2f"),
             _statuses(sm["status_counts"]),
         )
     if len(results) <= 20:
@@ -698,9 +732,9 @@ def _print_runs(d, results, plots: Path | None) -> int:
         total = {k: sum(sm["status_counts"][k] for sm in rows) for k in rows[0]["status_counts"]}
         mean = np.mean([sm["solve_time_mean"] for sm in rows])
         out.print(
-            f"{len(results)} runs: largest constraint violation {worst:.3g}, final "
-            f"|y - y_s*| max {dist.max():.2e} (median {np.median(dist):.2e}), mean "
-            f"solve time {1e3 * mean:.2f} ms; samples by status: {_statuses(total)}",
+            f"{len(results)} runs: largest constraint violation {num(worst, '.3g')}, final "
+            f"|y - y_s*| max {num(dist.max(), '.2e')} (median {num(np.median(dist), '.2e')}), mean "
+            f"solve time {num(1e3 * mean, '.2f')} ms; samples by status: {_statuses(total)}",
             highlight=False,
         )
     if plots is not None:
@@ -715,7 +749,7 @@ def _print_runs(d, results, plots: Path | None) -> int:
         ):
             out.print(f"wrote {f}")
     if worst > 0:
-        err.print(f"[bold red]constraint violated by {worst:.3g}[/]")
+        err.print(f"[bold red]constraint violated by {num(worst, '.3g')}[/]")
         return 1
     return 0
 
@@ -764,7 +798,7 @@ def export_cmd(
 
 def _positive(name: str, value: float) -> None:
     if not value > 0:
-        raise RnmpctError(f"{name}: must be > 0, got {value:g}")
+        raise RnmpctError(f"{name}: must be > 0, got {num(value, 'g')}")
 
 
 @app.command("plant-server")
@@ -814,7 +848,7 @@ def plant_server(
         )  # fmt: skip
 
         def ready(url: str) -> None:
-            out.print(f"serving {url} ({s.name}: one sample every {server.period:g} s)")
+            out.print(f"serving {url} ({s.name}: one sample every {num(server.period, 'g')} s)")
             sys.stdout.flush()
 
         serve_plant(server, on_ready=ready)

@@ -174,16 +174,19 @@ def test_the_repository_stands_on_its_own() -> None:
 ALLOWED = {
     "errors": set(),
     "_version": set(),
-    "model": {"errors"},
-    "sets": {"errors"},
-    "design": {"errors", "model", "sets"},
-    "certify": {"errors", "model", "sets", "design"},
-    "verify": {"errors", "_version", "model", "sets", "design", "certify"},
-    "control": {"errors", "model", "sets", "design"},
-    "io": {"errors", "_version", "model", "sets", "design"},
-    "sim": {"errors", "_version", "model", "sets", "design", "control", "io"},
-    "runtime": {"errors", "_version", "model", "sets", "design", "control", "io", "sim"},
-}
+    "_format": set(),
+    "model": {"errors", "_format"},
+    "sets": {"errors", "_format"},
+    "design": {"errors", "_format", "model", "sets"},
+    "certify": {"errors", "_format", "model", "sets", "design"},
+    "verify": {"errors", "_format", "_version", "model", "sets", "design", "certify"},
+    "control": {"errors", "_format", "model", "sets", "design"},
+    "io": {"errors", "_format", "_version", "model", "sets", "design"},
+    "sim": {"errors", "_format", "_version", "model", "sets", "design", "control", "io"},
+    "runtime": {
+        "errors", "_format", "_version", "model", "sets", "design", "control", "io", "sim",
+    },
+}  # fmt: skip
 #: The one upward edge, documented in the README: certified Lipschitz tables (Algorithm
 #: alg:lipschitz) call the interval branch and bound, which needs nothing of design/.
 EXCEPTIONS = {("design/lipschitz.py", "certify")}

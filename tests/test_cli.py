@@ -169,3 +169,83 @@ def test_simulate_then_export_counts_statuses_and_keeps_the_umask(tmp_path) -> N
         np.testing.assert_array_equal(ds["time"], t)
         np.testing.assert_array_equal(ds["y_t"].isel(run=0)[:12], run.y_t)
         np.testing.assert_array_equal(ds["x"].sel(state="h4").isel(run=0), run.x[:, 3])
+
+
+def _rnmpct_at(columns: int, *args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    import os
+
+    env = {**os.environ, "COLUMNS": str(columns)}
+    return subprocess.run(
+        [sys.executable, "-m", "rnmpct_cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=env,
+    )
+
+
+#: A negative zero as printed text: -0, -0.0, -0.000, -0e+00 (not -0.5 or -0.0012)
+NEGATIVE_ZERO = r"(?<![\w.])-0(?:\.0*)?(?:e[+-]?0+)?(?![\w.])"
+
+
+def _plain(text: str) -> None:
+    import re
+
+    assert "…" not in text  # folded or wrapped, never cut
+    assert "np." not in text and not re.search(NEGATIVE_ZERO, text), text
+    assert max(len(line) for line in text.splitlines()) <= 80
+
+
+def _column(text: str, col: int) -> str:
+    """The cells of column ``col`` of the rich tables in ``text``, concatenated in order."""
+    return "".join(
+        line.split("│")[col + 1].strip() for line in text.splitlines() if line.startswith("│")
+    )
+
+
+def test_tables_fold_at_80_columns_with_plain_numbers(tmp_path) -> None:
+    import re
+
+    ver = _rnmpct_at(
+        80, "verify", str(ARTIFACT), "--no-certify", "--report", "cert.md", cwd=tmp_path
+    )
+    assert ver.returncode == 0, ver.stderr
+    _plain(ver.stdout)
+    cert = (tmp_path / "cert.md").read_text()
+    assert "np." not in cert and not re.search(NEGATIVE_ZERO, cert)
+    # every check name of the (unwrapped) certificate, whole in the folded first column
+    names = [ln.split(" | ")[0][2:] for ln in cert.splitlines() if re.match(r"\| \w+\.", ln)]
+    assert len(names) == 21 and "ass1.lipschitz_upper_bound" in names
+    assert _column(ver.stdout, 0) == "".join(names)
+    ins = _rnmpct_at(80, "inspect", str(ARTIFACT))
+    assert ins.returncode == 0, ins.stderr
+    _plain(ins.stdout)
+    sim = _rnmpct_at(80, "simulate", str(ARTIFACT), "--steps", "12", "--workers", "1", cwd=tmp_path)
+    assert sim.returncode == 0, sim.stderr
+    _plain(sim.stdout)
+    assert _column(sim.stdout, 0).replace(" ", "") == "w=[0.0,0.0]"  # the run's name
+    assert _column(sim.stdout, 7).replace(" ", "") == "SOLVED5,INFEASIBLE_START7"
+
+
+def test_inspect_lists_the_distinct_vertices_of_Yt() -> None:
+    import h5py
+    import numpy as np
+
+    with h5py.File(ARTIFACT, "r") as f:
+        V = f["setpoints/vertices"][()]
+    side = (V.max(axis=0) - V.min(axis=0)).max()
+    dup = {
+        j
+        for i in range(len(V))
+        for j in range(i + 1, len(V))
+        if np.abs(V[i] - V[j]).max() <= 1e-6 * side
+    }
+    res = rnmpct("inspect", str(ARTIFACT))
+    assert res.returncode == 0, res.stderr
+    assert f"{len(V) - len(dup)} distinct vertices of {len(V)} stored" in res.stdout
+    text = res.stdout[res.stdout.index("Y_t vertices") :]
+    rows = [ln.split("│")[2:4] for ln in text.splitlines() if ln.startswith("│")]
+    printed = [(float(a), float(b)) for a, b in rows]
+    expected = [tuple(v) for j, v in enumerate(V) if j not in dup]
+    assert len(printed) == len(expected) == len(set(printed))  # no row printed twice
+    np.testing.assert_allclose(printed, expected, atol=5e-5)

@@ -427,5 +427,5 @@ def test_a_start_outside_x_is_refused_and_an_unreachable_target_is_named(tmp_pat
     res = run("simulate", ref, "-o", "r.h5", "--setpoints", "2.0,2.0:3", cwd=tmp_path)
     assert res.returncode == 0, res.report()
     warn = [ln for ln in res.stderr.splitlines() if ln.startswith("warning: ")]
-    assert len(warn) == 1 and "y_t = [2.0, 2.0] lies outside Y_t" in warn[0]
+    assert len(warn) == 1 and "y_t = [2, 2] lies outside Y_t" in warn[0]
     assert "the loop tracks y_s* = [" in warn[0]

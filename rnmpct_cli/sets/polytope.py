@@ -64,6 +64,30 @@ class Polytope:
         """
         return (np.atleast_2d(y) @ self.A.T <= self.b + tol).all(axis=1)
 
+    def distinct_vertices(self, rtol: float = 1e-6) -> np.ndarray:
+        """The vertices without near-duplicates (two cuts meeting at almost one point).
+
+        Parameters
+        ----------
+        rtol : float
+            Two vertices are one when every coordinate differs by at most ``rtol`` times
+            the largest side of the bounding box of the vertices.
+
+        Returns
+        -------
+        (V', p) array
+            The first vertex of each group of duplicates, in the stored order.
+        """
+        V = self.vertices
+        if V.shape[0] == 0:
+            return V
+        tol = rtol * float(np.max(V.max(axis=0) - V.min(axis=0)))
+        keep: list[int] = []
+        for i in range(V.shape[0]):
+            if not any(np.all(np.abs(V[i] - V[j]) <= tol) for j in keep):
+                keep.append(i)
+        return V[keep]
+
     @property
     def volume(self) -> float:
         """Area (p = 2) / volume of the polytope (length for p = 1)."""

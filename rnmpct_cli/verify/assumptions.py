@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .._format import number_text as num
 from ..certify.rounding import LINALG_SAFETY, down, up
 from ..design.gain import lmi_residuals
 from ..design.level import TerminalChecker
@@ -329,7 +330,7 @@ def lmi_linearised(design: Design, plant: Plant, yt: SetpointSamples) -> list[Ch
             "alg:terminal_ingredients (A_K' P A_K <= zeta P)",
             -c_res.max(),
             method,
-            f"-max eig(A_K'PA_K - zeta P)/max eig(P), zeta={g.zeta:g}",
+            f"-max eig(A_K'PA_K - zeta P)/max eig(P), zeta={num(g.zeta, 'g')}",
             SAMPLED,
             tol=1e-7,
         ),
@@ -368,7 +369,7 @@ def ass7_level(design: Design) -> list[Check]:
             "Ass. 7",
             lv.rho - 1e-12,
             "exact",
-            f"rho = {lv.rho:.6g} ({lv.status})",
+            f"rho = {num(lv.rho, '.6g')} ({lv.status})",
         ),
         measured(
             "ass7.4_xf_plus_F_in_omega",
@@ -616,7 +617,7 @@ def ass10_offset_vs_terminal(design: Design, yt: SetpointSamples) -> list[Check]
             "Ass. 10 (b1, b2 > 0)",
             offset_vs_terminal_b1(design.spec.T, design.gain.P, L_g),
             "quadratic V_O, V_f; L_g from consecutive samples of Y_t",
-            f"lambda_min(T)/(4 lambda_max(P) L_g^2), L_g ~ {L_g:.3g} (sampled: a lower "
+            f"lambda_min(T)/(4 lambda_max(P) L_g^2), L_g ~ {num(L_g, '.3g')} (sampled: a lower "
             "bound of L_g, so b1 is optimistic)",
             SAMPLED,
         )

@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
+from .._format import number_text as num
 from .._version import __version__
 from ..certify import MAX_BOXES
 from ..design.types import Design
@@ -176,7 +177,7 @@ def render_report(
     for c in v.checks:
         res = "PASS" if c.passed else "**FAIL**"
         lines.append(
-            f"| {c.name} | {c.reference} | {res} | {c.margin:.4g} | {c.evidence} | {c.method} "
+            f"| {c.name} | {c.reference} | {res} | {num(c.margin)} | {c.evidence} | {c.method} "
             f"| {c.detail} |"
         )
     counts = v.evidence_counts

@@ -15,6 +15,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from .._format import number_text as num
 from ..certify import (
     MAX_BOXES,
     NO_CLOSED_FORM,
@@ -110,7 +111,7 @@ def ass1_lipschitz_certified(design: Design, plant: Plant, old: Check) -> Check:
             slack,
             what,
             "min relative slack of L over its certified "
-            f"bound, worst entry {index_text(worst)}; sampled: {old.margin:.3g}",
+            f"bound, worst entry {index_text(worst)}; sampled: {num(old.margin, '.3g')}",
         )
     if (table < lower * (1 - 1e-12)).any():
         bad = np.unravel_index(np.argmin(table - lower), table.shape)
@@ -124,7 +125,7 @@ def ass1_lipschitz_certified(design: Design, plant: Plant, old: Check) -> Check:
             passed=False,
         )
     return not_certified(
-        old, f"entry {index_text(worst)} exceeds the table by at most {-slack:.3g}"
+        old, f"entry {index_text(worst)} exceeds the table by at most {num(-slack, '.3g')}"
     )
 
 
@@ -155,10 +156,11 @@ def ass3_steady_state_certified(design: Design, plant: Plant, old: Check) -> Che
             jc.margin,
             f"certified: {jc.method} ({jc.n_boxes} boxes)",
             f"1 - max ||I - R J|| over Y_t; sampled min inverse condition "
-            f"{jc.min_inverse_condition:.3g}",
+            f"{num(jc.min_inverse_condition, '.3g')}",
         )
     return not_certified(
-        old, "J not square" if jc is None else f"regularity margin {jc.margin:.3g} <= 0"
+        old,
+        "J not square" if jc is None else f"regularity margin {num(jc.margin, '.3g')} <= 0",
     )
 
 
@@ -189,7 +191,7 @@ def ass10_offset_certified(design: Design, plant: Plant, old: Check) -> Check:
         b1,
         "certified: L_g >= ||[sup |dg_x/dy|]||_2 by interval branch and bound over "
         "the bounding box of Y_t",
-        f"lambda_min(T)/(4 lambda_max(P) L_g^2), L_g <= {L_g:.4g}; sampled: {old.margin:.4g}",
+        f"lambda_min(T)/(4 lambda_max(P) L_g^2), L_g <= {num(L_g)}; sampled: {num(old.margin)}",
         passed=bool(b1 > 0),  # Assumption 10 asks b1 > 0
     )
 
@@ -222,20 +224,21 @@ def lmi_certified(design: Design, plant: Plant, old: tuple[Check, Check]) -> lis
     margins = (
         (
             g.zeta - lin.lambda_bar,
-            f"zeta - lambda_bar, lambda_bar = {lin.lambda_bar:.6g} >= max ||P^1/2 A_K P^-1/2||^2 "
-            f"(sampled {lin.lambda_sampled:.6g}), zeta = {g.zeta:g}",
+            f"zeta - lambda_bar, lambda_bar = {num(lin.lambda_bar, '.6g')} "
+            ">= max ||P^1/2 A_K P^-1/2||^2 "
+            f"(sampled {num(lin.lambda_sampled, '.6g')}), zeta = {num(g.zeta, 'g')}",
         ),
         (
             lin.mu,
             f"mu <= min lambda_min(P^-1/2 (P - Q - K'RK - A_K'PA_K) P^-1/2) "
-            f"(sampled {lin.mu_sampled:.6g})",
+            f"(sampled {num(lin.mu_sampled, '.6g')})",
         ),
     )
     method = f"certified over Y_t: {lin.method} ({lin.n_boxes} boxes)"
     return [
         _certified(c, margin, method, text)
         if margin >= 0
-        else not_certified(c, f"certified bound over Y_t gives {margin:.3g}: {text}")
+        else not_certified(c, f"certified bound over Y_t gives {num(margin, '.3g')}: {text}")
         for c, (margin, text) in zip(old, margins, strict=True)
     ]
 
@@ -273,7 +276,7 @@ def terminal_certified(
     list of Check
         The replacements, in the order of ``old``.
     """
-    progress(f"certifying Y_t and the terminal conditions at rho = {design.level.rho:.4g}")
+    progress(f"certifying Y_t and the terminal conditions at rho = {num(design.level.rho)}")
     cert = certify_design(design, plant, max_boxes=max_boxes, search_level=False)
     conds = {c.name: c for c in cert.conditions}
     spent = any(r.budget_note for r in cert.directional)
@@ -281,12 +284,12 @@ def terminal_certified(
     if not cert.all_certified:
         progress("searching the largest certified rho")
         rho_c = certified_level(design, plant, max_boxes=max_boxes)
-        rho_note = f"; largest certified rho = {rho_c:.4g} (design rho {design.level.rho:.4g})"
+        rho_note = f"; largest certified rho = {num(rho_c)} (design rho {num(design.level.rho)})"
     out = []
     for c in old:
         cd = conds[TERMINAL_CONDITIONS[c.name]]
         if cd.certified:
-            detail = f"{cd.detail}; sampled margin {c.margin:.4g}"
+            detail = f"{cd.detail}; sampled margin {num(c.margin)}"
             out.append(_certified(c, cd.margin, f"certified: {cd.method}", detail))
         else:
             advice = ": raise --max-boxes" if spent and cd.name in DIRECTIONAL_CONDITIONS else ""

@@ -7,6 +7,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .._format import index_text as _index_text
+
 
 class Evidence(enum.StrEnum):
     """How a condition was established (a ``str``: reports print the value).
@@ -127,4 +129,4 @@ def index_text(index: tuple) -> str:
     -------
     str
     """
-    return str(tuple(int(i) for i in index))
+    return _index_text(index)

@@ -110,3 +110,27 @@ def test_interior_samples_of_a_broken_polytope_end(reference) -> None:
     # the good one is unchanged: same points as the unbounded loop gave (seeded)
     pts = poly.interior_samples(50, seed=3)
     assert poly.contains(pts, tol=1e-9).all() and len(pts) >= 50
+
+
+def test_distinct_vertices_drop_near_duplicates_within_the_box_tolerance() -> None:
+    V = np.array([[0, 0], [2, 0], [2 + 1e-7, 1e-7], [2, 1], [0, 1], [0, 1 + 3e-6]])
+    P = Polytope(np.zeros((0, 2)), np.zeros(0), V)
+    # box side 2: tolerance 2e-6 at rtol 1e-6; 1e-7 apart is one vertex, 3e-6 apart is two
+    np.testing.assert_array_equal(P.distinct_vertices(), V[[0, 1, 3, 4, 5]])
+    np.testing.assert_array_equal(P.distinct_vertices(rtol=2e-6), V[[0, 1, 3, 4]])
+    np.testing.assert_array_equal(P.distinct_vertices(rtol=0.0), V)
+
+
+def test_distinct_vertices_of_the_reference(reference) -> None:
+    V = reference.setpoints.polytope.vertices
+    D = reference.setpoints.polytope.distinct_vertices()
+    side = (V.max(axis=0) - V.min(axis=0)).max()
+    # independently: the pairs of stored vertices closer than 1e-6 x side in every coordinate
+    close = [
+        (i, j)
+        for i in range(len(V))
+        for j in range(i + 1, len(V))
+        if np.abs(V[i] - V[j]).max() <= 1e-6 * side
+    ]
+    assert len(D) == len(V) - len(close) and len(close) == 1  # one duplicated vertex
+    assert {tuple(r) for r in D} == {tuple(r) for r in V} - {tuple(V[close[0][1]])}

@@ -93,3 +93,20 @@ def test_the_certificate_names_the_tool_the_file_and_the_date() -> None:
     assert f"Issued by rnmpct {__version__} on 2026-12-16 12:00:00 UTC." in text
     plain = render_report(v, "a.h5")
     assert "file sha256" not in plain and f"Issued by rnmpct {__version__}." in plain
+
+
+def test_report_prints_plain_numbers() -> None:
+    import numpy as np
+
+    from rnmpct_cli.verify.evidence import index_text
+
+    worst = np.unravel_index(np.int64(0), (4, 4))  # (np.int64(0), np.int64(0))
+    checks = (
+        Check("a", "Ass. 1", True, np.float64(-0.0), "m", f"worst {index_text(worst)}"),
+        Check("b", "Ass. 2", True, np.float64(-1e-9) + 1e-9, "m", "d"),
+    )
+    text = render_report(_v(*checks), "art.h5", "", "")
+    rows = [ln for ln in text.splitlines() if ln.startswith("| a |") or ln.startswith("| b |")]
+    assert rows[0].split(" | ")[3] == "0" and "worst (0, 0)" in rows[0]
+    assert rows[1].split(" | ")[3] == "0"
+    assert "np." not in text and not re.search(r"(?<![\w.])-0(?![\w.])", text)
