@@ -34,6 +34,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.mathtext import MathTextParser
 from matplotlib.patches import Polygon, Rectangle
+from scipy.spatial import ConvexHull
 
 from ..control.types import SolveStatus
 from ..design.types import Design
@@ -269,6 +270,43 @@ def _segments(y_t: np.ndarray) -> list[tuple[int, int]]:
     return [(a, b) for a, b in pairwise(edges) if b > a]
 
 
+def _output_bounds(ax: plt.Axes, design: Design) -> None:
+    """Fig. 1: the hard and the Z_π(N_p) tightened bounds of the outputs that are states.
+
+    A box when both plotted outputs are states, else lines across the axis of the one
+    that is (vertical for the first output, horizontal for the second).
+    """
+    spec, tb = design.spec, design.tubes
+    N = tb.horizon
+    inv = {j: i for i, j in _output_states(design).items() if j < 2}
+    bounds = (
+        (spec.x_min, spec.x_max, _HARD, "hard", r"hard bound $\mathcal{X}$"),
+        (tb.x_lo[N], tb.x_hi[N], _TIGHT, "tightened", rf"tightened bound $\mathcal{{Z}}_\pi({N})$"),
+    )
+    if 0 in inv and 1 in inv:
+        i0, i1 = inv[0], inv[1]
+        for lo, hi, style, gid, label in bounds:
+            ax.add_patch(
+                Rectangle(
+                    (lo[i0], lo[i1]),
+                    hi[i0] - lo[i0],
+                    hi[i1] - lo[i1],
+                    fill=False,
+                    ec=style["c"],
+                    ls=style["ls"],
+                    lw=style["lw"],
+                    gid=gid,
+                    label=f"{label} (on {spec.states[i0].name}, {spec.states[i1].name})",
+                )
+            )
+        return
+    for j, i in inv.items():
+        line = ax.axvline if j == 0 else ax.axhline
+        for lo, hi, style, gid, label in bounds:
+            line(lo[i], **style, gid=gid, label=f"{label} (on {spec.states[i].name})")
+            line(hi[i], **style, gid=gid)
+
+
 def figure_setpoints(design: Design, runs: Sequence = ()) -> Figure:
     """Fig. 1 as a figure: Y_t in the admissible steady outputs, with the runs on it.
 
@@ -309,38 +347,11 @@ def figure_setpoints(design: Design, runs: Sequence = ()) -> Figure:
             label=r"... with room for $X_f$, $\Omega$ (the level $\mathcal{Y}_t$ was cut for)",
         )
         V = sp.polytope.vertices[:, :2]
-        c = V.mean(axis=0)
-        V = V[np.argsort(np.arctan2(V[:, 1] - c[1], V[:, 0] - c[0]))]
+        V = V[ConvexHull(V).vertices]  # in order around the hull (the projection for p > 2)
         ax.add_patch(
             Polygon(V, closed=True, fill=False, lw=2, ec="tab:blue", label=r"$\mathcal{Y}_t$")
         )
-        inv = {j: i for i, j in _output_states(design).items()}
-        if 0 in inv and 1 in inv:
-            i0, i1 = inv[0], inv[1]
-            tb, N = design.tubes, design.tubes.horizon
-            for lo, hi, style, gid, label in (
-                (spec.x_min, spec.x_max, _HARD, "hard", r"hard bound $\mathcal{X}$"),
-                (
-                    tb.x_lo[N],
-                    tb.x_hi[N],
-                    _TIGHT,
-                    "tightened",
-                    rf"tightened bound $\mathcal{{Z}}_\pi({N})$",
-                ),
-            ):
-                ax.add_patch(
-                    Rectangle(
-                        (lo[i0], lo[i1]),
-                        hi[i0] - lo[i0],
-                        hi[i1] - lo[i1],
-                        fill=False,
-                        ec=style["c"],
-                        ls=style["ls"],
-                        lw=style["lw"],
-                        gid=gid,
-                        label=f"{label} (on {spec.states[i0].name}, {spec.states[i1].name})",
-                    )
-                )
+        _output_bounds(ax, design)
         for i, r in enumerate(runs):
             ax.plot(
                 r.y[:, 0],
@@ -379,14 +390,35 @@ def figure_setpoints(design: Design, runs: Sequence = ()) -> Figure:
         ax.set_xlabel(axis_label(ys[0].name, ys[0].unit))
         ax.set_ylabel(axis_label(ys[1].name, ys[1].unit))
     else:
-        ax.plot(G[:, 0], sp.admissible.astype(float), ".", label="admissible (1) or not (0)")
+        # one output: Y_t and the bounds across, the output path against time upwards
+        Ts, tlabel = time_axis(spec)
         ax.axvspan(
             sp.polytope.vertices.min(),
             sp.polytope.vertices.max(),
             alpha=0.3,
             label=r"$\mathcal{Y}_t$",
         )
+        ax.plot(
+            G[sp.admissible, 0],
+            np.zeros(int(sp.admissible.sum())),
+            "|",
+            c="tab:green",
+            label="admissible steady outputs",
+        )
+        _output_bounds(ax, design)
+        for i, r in enumerate(runs):
+            ax.plot(
+                r.y[:, 0],
+                Ts * np.arange(r.y.shape[0]),
+                c="0.2",
+                lw=0.7,
+                alpha=0.7,
+                gid="path",
+                label=f"output path ({_run_label(runs)})" if i == 0 else None,
+            )
         if runs:
+            t = Ts * np.arange(runs[0].y_s.shape[0])
+            ax.plot(runs[0].y_s[:, 0], t, **_TRACKED, gid="tracked", label="tracked $y_s$")
             for k, (a, _) in enumerate(_segments(runs[0].y_t)):
                 ax.axvline(
                     runs[0].y_t[a, 0],
@@ -394,6 +426,7 @@ def figure_setpoints(design: Design, runs: Sequence = ()) -> Figure:
                     gid="targets",
                     label="targets $y_t$" if k == 0 else None,
                 )
+        ax.set_ylabel(tlabel)
         ax.set_xlabel(axis_label(ys[0].name, ys[0].unit))
     rho = rf", terminal level $\rho$ = {design.level.rho:.4g}" if design.level else ""
     ax.set_title(rf"{spec.name}: $\mathcal{{Y}}_t${rho}")

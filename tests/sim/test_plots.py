@@ -233,3 +233,23 @@ def test_setpoints_figure_targets_path_rho(design_min, runs) -> None:
         _legend_clear_of_data(fig)
     finally:
         plt.close(fig)
+
+
+def test_setpoints_figure_bounds_of_the_one_output_that_is_a_state(design_min, runs) -> None:
+    s = design_min.spec
+    d = replace(design_min, spec=replace(s, output_exprs=("2 * h1", s.output_exprs[1])))
+    fig = figure_setpoints(d, runs)
+    try:
+        ax = fig.axes[0]
+        assert not [p for p in ax.patches if p.get_gid() in ("hard", "tightened")]  # no box
+        N = int(_h5("tubes/x_lo").shape[0]) - 1
+        tight = _lines(ax, "tightened")
+        # y2 = h2 only: horizontal lines (constant y) at h2's tightened bounds
+        assert all(ln.get_ydata()[0] == ln.get_ydata()[1] for ln in tight)
+        assert sorted(float(ln.get_ydata()[0]) for ln in tight) == [
+            _h5("tubes/x_lo")[N, 1],
+            _h5("tubes/x_hi")[N, 1],
+        ]
+        assert any("tightened" in t and "h2" in t for t in _legend_texts(fig))
+    finally:
+        plt.close(fig)
