@@ -60,6 +60,7 @@ dynamics:
   type: continuous
   integrator: rk4
   Ts: 0.02
+  time_unit: min
   substeps: 1
   rhs:
     c: D*(Caf - c) - rate
