@@ -9,6 +9,7 @@ import math
 import time
 from dataclasses import dataclass, field
 
+from .._format import number_text as num
 from ..design.types import Design, terminal_inflation
 from ..model.plant import Plant
 from ..sets.ellipsoid import rho_omega as omega_level
@@ -244,7 +245,7 @@ def _conditions(
     inv_m = max(inv_a, here.invariance_margin if here is not None else -INF)
     dec_m = max(dec_a, here.decrease_margin if here is not None else -INF)
     why_dir = (
-        f"directional B&B ({here.n_boxes} boxes, inner ball r0={here.inner_radius:.2f})"
+        f"directional B&B ({here.n_boxes} boxes, inner ball r0={num(here.inner_radius, '.2f')})"
         if here is not None
         else "analytic"
     )
@@ -263,7 +264,7 @@ def _conditions(
             adm.admissible,
             adm.margin_lower,
             adm.method,
-            f"sampled min {adm.margin_sampled:.6g} over {adm.n_samples} samples",
+            f"sampled min {num(adm.margin_sampled, '.6g')} over {adm.n_samples} samples",
         ),
         ConditionResult(
             "ass7.2_omega_in_Z",
@@ -287,7 +288,7 @@ def _conditions(
             bool(inv_ok),
             inv_m,
             why_dir if inv_a < 0 else "analytic",
-            f"analytic margin {inv_a:.4g}; sqrt(rho) - max ||phi||_P" + skipped,
+            f"analytic margin {num(inv_a)}; sqrt(rho) - max ||phi||_P" + skipped,
         ),
         ConditionResult(
             "lyap_decrease",
@@ -295,7 +296,7 @@ def _conditions(
             bool(dec_ok),
             dec_m,
             why_dir if dec_a < 0 else "analytic",
-            f"analytic margin {dec_a:.4g}; -max (dV_f + l)/V_f" + skipped,
+            f"analytic margin {num(dec_a)}; -max (dV_f + l)/V_f" + skipped,
         ),
     )
 

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .._format import number_text as num
 from ..design.types import Design
 from ..model.plant import Plant
 from ..sets.polytope import Polytope
@@ -293,5 +294,5 @@ def premise_failure(design: Design, plant: Plant, n_samples: int = 500) -> str:
         return ""
     return (
         "not certified: the closed-form steady state is not an equilibrium of f "
-        f"(residual up to {float(np.max(ss.residual)):.3g})"
+        f"(residual up to {num(float(np.max(ss.residual)), '.3g')})"
     )

@@ -36,6 +36,7 @@ from matplotlib.mathtext import MathTextParser
 from matplotlib.patches import Polygon, Rectangle
 from scipy.spatial import ConvexHull
 
+from .._format import number_text as num
 from ..control.types import SolveStatus
 from ..design.types import Design
 from ..io.atomic import atomic_path
@@ -428,7 +429,7 @@ def figure_setpoints(design: Design, runs: Sequence = ()) -> Figure:
                 )
         ax.set_ylabel(tlabel)
         ax.set_xlabel(axis_label(ys[0].name, ys[0].unit))
-    rho = rf", terminal level $\rho$ = {design.level.rho:.4g}" if design.level else ""
+    rho = rf", terminal level $\rho$ = {num(design.level.rho)}" if design.level else ""
     ax.set_title(rf"{spec.name}: $\mathcal{{Y}}_t${rho}")
     ax.legend(fontsize=8, **_LEGEND)
     return fig
