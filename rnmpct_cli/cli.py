@@ -6,7 +6,6 @@ on stderr and exits with code 2; failed verification checks exit with code 1.
 
 from __future__ import annotations
 
-import os
 import shlex
 import sys
 from collections.abc import Callable
@@ -38,16 +37,9 @@ design_app = typer.Typer(
     no_args_is_help=True,
 )
 app.add_typer(design_app, name="design")
-
-
-def _console_width(stream) -> int | None:
-    """The terminal's width on a terminal or when ``COLUMNS`` is set (rich reads both),
-    else 160 columns (a log file or a pipe)."""
-    return None if stream.isatty() or os.environ.get("COLUMNS", "").isdigit() else 160
-
-
-out = Console(width=_console_width(sys.stdout))
-err = Console(stderr=True, width=_console_width(sys.stderr))
+# a terminal's width (rich reads COLUMNS, then the terminal); 160 columns into a pipe or file
+out = Console(width=None if sys.stdout.isatty() else 160)
+err = Console(stderr=True, width=None if sys.stderr.isatty() else 160)
 T = TypeVar("T")
 
 SpecArg = Annotated[Path, typer.Argument(help="Plant spec (YAML).", show_default=False)]

@@ -172,16 +172,35 @@ def test_simulate_then_export_counts_statuses_and_keeps_the_umask(tmp_path) -> N
 
 
 def _rnmpct_at(columns: int, *args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """``rnmpct ARGS`` on a pseudo-terminal ``columns`` wide (``COLUMNS``, as a user's
+    terminal; ``TERM=dumb``: no colours); its terminal output as plain text."""
     import os
+    import pty
+    import re
 
-    env = {**os.environ, "COLUMNS": str(columns)}
-    return subprocess.run(
+    master, slave = pty.openpty()
+    env = {**os.environ, "COLUMNS": str(columns), "TERM": "dumb", "NO_COLOR": "1"}
+    proc = subprocess.Popen(
         [sys.executable, "-m", "rnmpct_cli", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        env=env,
-    )
+        stdin=subprocess.DEVNULL, stdout=slave, stderr=subprocess.PIPE, cwd=cwd, env=env,
+    )  # fmt: skip
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            data = os.read(master, 65536)
+        except OSError:  # EIO: the child closed the terminal
+            break
+        if not data:
+            break
+        chunks.append(data)
+    stderr = proc.stderr.read().decode()
+    proc.wait()
+    os.close(master)
+    text = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", b"".join(chunks).decode())
+    # a line redrawn in place (a spinner) keeps what was drawn last
+    lines = [ln.split("\r")[-1] for ln in text.replace("\r\n", "\n").split("\n")]
+    return subprocess.CompletedProcess(args, proc.returncode, "\n".join(lines), stderr)
 
 
 #: A negative zero as printed text: -0, -0.0, -0.000, -0e+00 (not -0.5 or -0.0012)
