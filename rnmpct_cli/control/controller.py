@@ -37,12 +37,12 @@ from ..design.types import Design, require
 from ..model.plant import Plant, build_plant, steady_state
 from .check import PlanChecker, build_check
 from .fallback import Plan, shifted_corrections
-from .jit import InPlace, quiet_stdout
+from .jit import BackgroundCompile, CompileState, InPlace, quiet_stdout
 from .layout import OcpLayout, shift_stages
 from .ocp import OcpData, build_nlp
 from .projection import project_to_polytope
-from .solver import derivative_functions, make_solver, wrap_step
-from .types import ControllerOptions, SolveStatus, StepResult
+from .solver import derivative_functions, make_solver, raw_derivatives, wrap_step
+from .types import ControllerOptions, SolveStatus, StepResult, choose_shooting
 
 #: IPOPT cold starts remembered by :meth:`TrackingMPC._call` (the oldest is dropped).
 _MEMO_SIZE = 16
@@ -134,10 +134,19 @@ class TrackingMPC:
         self.n, self.m, self.p = spec.n, spec.m, spec.p
         self.data = OcpData.from_design(design)
         self.N = self.data.N
+        closed_form = self.plant.closed_form is not None
+        self.shooting = self.options.shooting
+        """The formulation in use: ``"single"``, ``"multiple"`` or ``"staged"``."""
+        if self.shooting == "rule":
+            self.shooting = choose_shooting(
+                self.N, self.m, self.p, closed_form, ca.has_conic(self.options.staged_qpsol)
+            )
+        if self.shooting == "staged" and not closed_form:
+            raise ValueError("shooting='staged' needs a closed form of g_x, g_u in the spec")
         self.layout = OcpLayout.build(
             self.n, self.m, self.p, self.N, self.data.A.shape[0],
-            multiple=self.options.shooting == "multiple",
-            closed_form=self.plant.closed_form is not None,
+            multiple=self.shooting == "multiple", closed_form=closed_form,
+            staged=self.shooting == "staged",
         )  # fmt: skip
         self.fail_at = {int(k) for k in fail_at}
         self.timing = _Timing()
@@ -145,8 +154,12 @@ class TrackingMPC:
         self._memo: dict[bytes, tuple[np.ndarray, bool, int, str]] = {}
         self._checker = PlanChecker(build_check(self.data, self.plant), self.N, self.n)
         self.nlp = build_nlp(self.data, self.plant, self.layout)
-        self._derivatives, self.compiled = derivative_functions(self.nlp, self.layout, self.options)
-        """``compiled``: True when the solvers evaluate compiled derivative functions."""
+        hess, jac = raw_derivatives(self.nlp, self.options)
+        self._compile = BackgroundCompile([hess, jac]) if self.options.compile else None
+        fast = self._compile.result() if self._compile is not None else None
+        self._derivatives = derivative_functions(*(fast or (hess, jac)), self.layout)
+        self.compiled = fast is not None
+        """True when the solvers evaluate compiled derivative functions."""
         self.solver: ca.Function
         self._fun: InPlace
         self._fun_ipopt: InPlace | None = None
@@ -163,9 +176,42 @@ class TrackingMPC:
         self._called.discard(fun.name())
         return fun
 
+    @property
+    def compile_state(self) -> CompileState | None:
+        """The state of the compilation of the derivative functions (None: ``compile`` off).
+
+        The library is compiled by a background process when it is not in the cache yet
+        (:class:`~rnmpct_cli.control.jit.BackgroundCompile`, any size); until it is READY
+        the solvers evaluate the uncompiled functions, which give the same values bit for
+        bit, only slower. It is swapped in by the first :meth:`reset` after it is ready (a
+        run never changes solver instance on the way), or by :meth:`wait_compiled`.
+        """
+        return self._compile.state if self._compile is not None else None
+
+    def _swap_compiled(self, wait: bool = False) -> bool:
+        """Take the compiled derivative functions if they are ready; True when swapped."""
+        if self.compiled or self._compile is None:
+            return False
+        fast = self._compile.result(wait=wait)
+        if fast is None:
+            return False
+        self._derivatives = derivative_functions(*fast, self.layout)
+        self.compiled = True
+        self._fun_ipopt = None  # rebuilt on first use, from the compiled functions
+        self._memo.clear()
+        return True
+
+    def wait_compiled(self) -> bool:
+        """Block until the background compilation has finished, swap the compiled
+        functions in and :meth:`reset`; returns :attr:`compiled`."""
+        self._swap_compiled(wait=True)
+        self.reset()
+        return self.compiled
+
     def reset(self) -> None:
         """Start a new run: clear warm starts, the previous plan, injected failures and the
-        step counter, and give the solver fresh memory.
+        step counter, and give the solver fresh memory (from the compiled derivative
+        functions once their background compilation is ready, :attr:`compile_state`).
 
         qpOASES hot-starts every QP from the previous QP's working set, also across calls,
         so its round-off depends on everything solved before. A fresh ``sqpmethod``
@@ -173,7 +219,8 @@ class TrackingMPC:
         ms) makes every run a function of its own data only: bit-for-bit reproducible
         whichever worker runs it and after what.
         """
-        if self.options.solver == "sqpmethod" or not hasattr(self, "solver"):
+        swapped = self._swap_compiled()
+        if self.options.solver == "sqpmethod" or not hasattr(self, "solver") or swapped:
             self._fun = self._new_solver(self.options.solver)
             if self.options.solver == "ipopt":
                 self._fun_ipopt = self._fun

@@ -20,11 +20,19 @@ Cache directory: ``$RNMPCT_CACHE_DIR``, else ``$XDG_CACHE_HOME/rnmpct``, else
 ``~/.cache/rnmpct``. Any failure (no C compiler, unwritable cache, a compile error, a
 library that does not reproduce the uncompiled values) returns ``None`` and the caller
 keeps the uncompiled functions; nothing is raised.
+
+There is no size limit. Compiling takes longer than linearly in the size of the code
+(four-tank, gcc -O1: 22k instructions 2.4 s, 234k 23 s, 860k 200 s), so
+:class:`BackgroundCompile` runs the compiler in a background thread (a subprocess: the
+thread only waits for it and touches no CasADi object) while the caller keeps serving the
+uncompiled functions; :meth:`BackgroundCompile.result` loads and checks the library once
+the compiler has finished. A library already in the cache is loaded at once.
 """
 
 from __future__ import annotations
 
 import contextlib
+import enum
 import hashlib
 import os
 import shutil
@@ -142,6 +150,48 @@ def _same_values(a: ca.Function, b: ca.Function, seed: int = 0) -> bool:
     return True
 
 
+def _source(funs: Sequence[ca.Function], cc: str) -> tuple[str, Path]:
+    """The C source of ``funs`` and the cache path of its library."""
+    gen = ca.CodeGenerator("rnmpct_jit.c")
+    for f in funs:
+        gen.add(f)
+    source = gen.dump()
+    key = hashlib.sha256("\0".join([source, cc, *CFLAGS]).encode()).hexdigest()[:24]
+    return source, cache_dir() / f"rnmpct_{key}.so"
+
+
+def _build(source: str, lib: Path, cc: str, timeout: float) -> bool:
+    """Compile ``source`` into ``lib`` (atomically); False on any failure. No CasADi call:
+    safe in a background thread."""
+    try:
+        lib.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=lib.parent, prefix=".build-") as tmp:
+            c_file = Path(tmp) / "rnmpct_jit.c"
+            c_file.write_text(source)
+            out = Path(tmp) / lib.name
+            subprocess.run(
+                [cc, *CFLAGS, str(c_file), "-o", str(out), "-lm"],
+                check=True,
+                capture_output=True,
+                timeout=timeout,
+            )
+            os.replace(out, lib)  # atomic: concurrent workers may race, same content
+    except (OSError, subprocess.SubprocessError):
+        return False
+    return True
+
+
+def _load(funs: Sequence[ca.Function], lib: Path) -> list[ca.Function] | None:
+    """The functions of ``lib``, if they reproduce ``funs`` bit for bit, else None."""
+    try:
+        out_funs = [ca.external(f.name(), str(lib)) for f in funs]
+    except (OSError, RuntimeError):
+        return None
+    if not all(_same_values(f, g) for f, g in zip(funs, out_funs, strict=True)):
+        return None
+    return out_funs
+
+
 def compiled(funs: Sequence[ca.Function], timeout: float = 300.0) -> list[ca.Function] | None:
     """``funs`` compiled to C in one shared library (cached), or ``None`` on any failure.
 
@@ -160,32 +210,108 @@ def compiled(funs: Sequence[ca.Function], timeout: float = 300.0) -> list[ca.Fun
     if cc is None or not funs:
         return None
     try:
-        gen = ca.CodeGenerator("rnmpct_jit.c")
-        for f in funs:
-            gen.add(f)
-        source = gen.dump()
-        key = hashlib.sha256("\0".join([source, cc, *CFLAGS]).encode()).hexdigest()[:24]
-        folder = cache_dir()
-        lib = folder / f"rnmpct_{key}.so"
-        if not lib.exists():
-            folder.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=folder, prefix=".build-") as tmp:
-                c_file = Path(tmp) / "rnmpct_jit.c"
-                c_file.write_text(source)
-                out = Path(tmp) / lib.name
-                subprocess.run(
-                    [cc, *CFLAGS, str(c_file), "-o", str(out), "-lm"],
-                    check=True,
-                    capture_output=True,
-                    timeout=timeout,
-                )
-                os.replace(out, lib)  # atomic: concurrent workers may race, same content
-        out_funs = [ca.external(f.name(), str(lib)) for f in funs]
-    except (OSError, subprocess.SubprocessError, RuntimeError):
+        source, lib = _source(funs, cc)
+    except (OSError, RuntimeError):
         return None
-    if not all(_same_values(f, g) for f, g in zip(funs, out_funs, strict=True)):
+    if not lib.exists() and not _build(source, lib, cc, timeout):
         return None
-    return out_funs
+    return _load(funs, lib)
 
 
-__all__ = ["CFLAGS", "InPlace", "cache_dir", "compiled", "quiet_stdout"]
+class CompileState(enum.Enum):
+    """Where a :class:`BackgroundCompile` stands."""
+
+    COMPILING = "compiling"
+    """The compiler is running in the background thread."""
+    READY = "ready"
+    """The library is built (or was in the cache) and reproduces the functions."""
+    FAILED = "failed"
+    """No compiler, a compile error or a library that does not reproduce the functions."""
+
+
+#: The background build: compile into a private folder, rename into the cache, clean up.
+_BUILD_SCRIPT = (
+    'cc="$1"; c="$2"; o="$3"; lib="$4"; d="$5"; shift 5; '
+    '"$cc" "$@" "$c" -o "$o" -lm && mv -f "$o" "$lib"; rc=$?; rm -rf "$d"; exit $rc'
+)
+
+
+class BackgroundCompile:
+    """``funs`` compiled to C by a background process, cached as by :func:`compiled`.
+
+    The C source is generated in the calling process; a library already in the cache is
+    loaded at once (state READY or FAILED on return). Otherwise the compiler starts as a
+    detached child process (``sh``: compile into a private folder of the cache, rename the
+    library into place atomically, remove the folder) and the caller goes on with the
+    uncompiled functions; :meth:`result` loads the library once the child has finished.
+    No thread is involved and no CasADi object is shared. The child outlives its parent
+    when that exits first, so the library lands in the cache for the next process. The
+    loaded functions reproduce the uncompiled ones bit for bit (checked), so swapping them
+    in changes no result.
+
+    Parameters
+    ----------
+    funs : the functions to compile into one library.
+    """
+
+    def __init__(self, funs: Sequence[ca.Function]) -> None:
+        self._funs = list(funs)
+        self._result: list[ca.Function] | None = None
+        self._proc: subprocess.Popen[bytes] | None = None
+        self.state = CompileState.FAILED
+        """The :class:`CompileState`."""
+        cc = _compiler()
+        if cc is None or not self._funs:
+            return
+        try:
+            source, self._lib = _source(self._funs, cc)
+            if self._lib.exists():
+                self._finish()
+                return
+            self._lib.parent.mkdir(parents=True, exist_ok=True)
+            tmp = Path(tempfile.mkdtemp(dir=self._lib.parent, prefix=".build-"))
+            c_file = tmp / "rnmpct_jit.c"
+            c_file.write_text(source)
+            out = tmp / self._lib.name
+            args = [cc, str(c_file), str(out), str(self._lib), str(tmp), *CFLAGS]
+            self._proc = subprocess.Popen(
+                ["sh", "-c", _BUILD_SCRIPT, "sh", *args],
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                start_new_session=True,
+            )
+        except (OSError, RuntimeError, subprocess.SubprocessError):
+            return
+        self.state = CompileState.COMPILING
+
+    def _finish(self) -> None:
+        self._result = _load(self._funs, self._lib)
+        self.state = CompileState.READY if self._result is not None else CompileState.FAILED
+
+    def result(self, wait: bool = False) -> list[ca.Function] | None:
+        """The compiled functions once ready, else None (still compiling, or failed).
+
+        Parameters
+        ----------
+        wait : block until the compiler has finished.
+        """
+        if self.state is CompileState.COMPILING and self._proc is not None:
+            code = self._proc.wait() if wait else self._proc.poll()
+            if code is not None:
+                if code == 0 and self._lib.exists():
+                    self._finish()
+                else:
+                    self.state = CompileState.FAILED
+        return self._result
+
+
+__all__ = [
+    "CFLAGS",
+    "BackgroundCompile",
+    "CompileState",
+    "InPlace",
+    "cache_dir",
+    "compiled",
+    "quiet_stdout",
+]

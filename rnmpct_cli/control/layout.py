@@ -86,13 +86,16 @@ class OcpLayout:
     """The layouts of the decision vector, the constraints and the wrapped solver call.
 
     Decision vector ``z`` (blocks of :attr:`z`): ``v`` = (v_0, …, v_{N−1}) (N·m, stage by
-    stage), ``x_hat`` = (x̂_1, …, x̂_N) (N·n, multiple shooting only), ``y_s`` (p), and
+    stage), ``x_hat`` = (x̂_1, …, x̂_N) (N·n, multiple shooting only), ``y_s`` (p),
+    ``y_s_copies`` = (y_s,1, …, y_s,N) (N·p, staged formulation only: y_s carried along the
+    horizon as a state, so that every stage couples only with its neighbours), and
     ``x_s`` (n), ``u_s`` (m) when the plant has no closed form of g_x, g_u.
 
     Constraints ``g`` (blocks of :attr:`g`): ``defects`` x̂_{j+1} − f(x̂_j, u_j, 0) (N·n,
     multiple shooting), ``inputs`` u_j = K (x̂_j − x_s) + v_j (N·m), ``states`` x̂_1..x̂_N
-    (N·n, single shooting), ``terminal`` V_f(x̂_N − x_s) (1), ``setpoints`` A y_s (k), and
-    ``steady`` (x_s − f(x_s, u_s, 0), y_s − h(x_s, u_s)) (n + p) without a closed form.
+    (N·n, single shooting), ``terminal`` V_f(x̂_N − x_s) (1), ``setpoints`` A y_s (k),
+    ``copies`` y_s,j − y_s,j−1 (N·p, staged formulation; y_s,0 = y_s), and ``steady``
+    (x_s − f(x_s, u_s, 0), y_s − h(x_s, u_s)) (n + p) without a closed form.
 
     The wrapped call of a step (:attr:`arg`, :attr:`out`) takes ``(z0, lam_x0, lam_g0, x,
     y_t)`` and returns ``(z, lam_x, lam_g, x_s, u_s, violation, cost, u0, x_pred)`` with
@@ -108,6 +111,9 @@ class OcpLayout:
         Multiple shooting (x̂_1..x̂_N are decision variables).
     closed_form : bool
         The plant gives g_x, g_u in closed form (x_s, u_s are not decision variables).
+    staged : bool
+        The staged formulation: multiple shooting with y_s copied to every stage (the
+        blocks ``y_s_copies`` and ``copies``), solved by a structure-exploiting QP.
     z, g : Blocks
         The decision vector and the constraints of the NLP.
     arg, out : Blocks
@@ -120,6 +126,7 @@ class OcpLayout:
     N: int
     multiple: bool
     closed_form: bool
+    staged: bool
     z: Blocks
     g: Blocks
     arg: Blocks
@@ -127,24 +134,36 @@ class OcpLayout:
 
     @classmethod
     def build(
-        cls, n: int, m: int, p: int, N: int, k: int, *, multiple: bool, closed_form: bool
+        cls,
+        n: int,
+        m: int,
+        p: int,
+        N: int,
+        k: int,
+        *,
+        multiple: bool,
+        closed_form: bool,
+        staged: bool = False,
     ) -> OcpLayout:
-        """The layout of P_Np for n states, m inputs, p outputs, horizon N, k rows of Y_t."""
+        """The layout of P_Np for n states, m inputs, p outputs, horizon N, k rows of Y_t
+        (``staged`` implies ``multiple``)."""
         free = 0 if closed_form else 1
+        multiple = multiple or staged
         z = Blocks.of(
-            ("v", N * m), ("x_hat", N * n * multiple), ("y_s", p), ("x_s", n * free),
-            ("u_s", m * free),
+            ("v", N * m), ("x_hat", N * n * multiple), ("y_s", p), ("y_s_copies", N * p * staged),
+            ("x_s", n * free), ("u_s", m * free),
         )  # fmt: skip
         g = Blocks.of(
             ("defects", N * n * multiple), ("inputs", N * m), ("states", N * n * (not multiple)),
-            ("terminal", 1), ("setpoints", k), ("steady", (n + p) * free),
+            ("terminal", 1), ("setpoints", k), ("copies", N * p * staged),
+            ("steady", (n + p) * free),
         )  # fmt: skip
         arg = Blocks.of(("z", z.size), ("lam_x", z.size), ("lam_g", g.size), ("x", n), ("y_t", p))
         out = Blocks.of(
             ("z", z.size), ("lam_x", z.size), ("lam_g", g.size), ("x_s", n), ("u_s", m),
             ("violation", 1), ("cost", 1), ("u0", m), ("x_pred", (N + 1) * n),
         )  # fmt: skip
-        return cls(n, m, p, N, multiple, closed_form, z, g, arg, out)
+        return cls(n, m, p, N, multiple, closed_form, staged, z, g, arg, out)
 
     def pack(
         self,
@@ -155,7 +174,7 @@ class OcpLayout:
         u_s: np.ndarray,
     ) -> np.ndarray:
         """The decision vector of a plan; blocks absent from the layout (``x_hat`` in single
-        shooting, ``x_s, u_s`` with a closed form) are ignored.
+        shooting, ``x_s, u_s`` with a closed form) are ignored; ``y_s_copies`` are y_s.
 
         Parameters
         ----------
@@ -168,7 +187,8 @@ class OcpLayout:
         -------
         (z.size,) array.
         """
-        given = {"v": v, "x_hat": x_hat, "y_s": y_s, "x_s": x_s, "u_s": u_s}
+        copies = np.tile(np.asarray(y_s, dtype=float).reshape(-1), self.N)
+        given = {"v": v, "x_hat": x_hat, "y_s": y_s, "y_s_copies": copies, "x_s": x_s, "u_s": u_s}
         return self.z.pack(**{k: val for k, val in given.items() if k in self.z})
 
     def state_rows(self) -> slice:
@@ -181,12 +201,16 @@ class OcpLayout:
         Parameters
         ----------
         lam_x : (z.size,)
-            Multipliers of the bounds of z (those of x̂ are shifted).
+            Multipliers of the bounds of z (those of x̂ and of the copies of y_s are shifted).
         lam_g : (g.size,)
-            Multipliers of g (those of the defects or predicted states, and of the inputs).
+            Multipliers of g (those of the defects or predicted states, of the inputs and of
+            the copies of y_s).
         """
         if self.multiple:
             shift_stages(lam_x[self.z["x_hat"]], self.N)
+        if self.staged:
+            shift_stages(lam_x[self.z["y_s_copies"]], self.N)
+            shift_stages(lam_g[self.g["copies"]], self.N)
         shift_stages(lam_g[self.state_rows()], self.N)
         shift_stages(lam_g[self.g["inputs"]], self.N)
 

@@ -23,6 +23,16 @@ box U. ``x̂_N`` additionally carries the hard box X; it is implied by
 (e.g. ``sqrt`` of tank levels). ``y_s`` carries the bounding box of Y_t's vertices (implied
 by ``A y_s ≤ b``), and ``x_s, u_s`` (when variables) the boxes X, U (implied by Y_t's
 admissibility).
+
+The staged formulation (``layout.staged``, closed form of g_x, g_u required) is the same
+problem written for a structure-exploiting QP solver: multiple shooting with y_s copied to
+every stage, ``y_s,0 = y_s``, ``y_s,j+1 = y_s,j``, stage j using ``(x_s, u_s)(y_s,j)`` and
+the terminal terms ``(x_s, u_s)(y_s,N)``. Every copy equals y_s at a feasible point, so
+its solutions are those of P_Np. Its variables and constraints are handed to the solver
+stage by stage, ``[y_s,0, v_0, (x̂_1, y_s,1), v_1, …, (x̂_N, y_s,N)]`` and
+``[gap_0, con_0, gap_1, con_1, …, con_N]`` (:func:`staged_order`): the OCP form HPIPM
+detects (``gap_j`` the defect and copy rows of stage j+1, ``con_0`` the inputs of stage 0
+and A y_s ≤ b, ``con_j`` the inputs of stage j, ``con_N`` the terminal level).
 """
 
 from __future__ import annotations
@@ -120,6 +130,11 @@ class Nlp:
         Bounds ``lbx ≤ z ≤ ubx`` (layout ``z``).
     lbg, ubg : (g.size,)
         Bounds ``lbg ≤ g ≤ ubg`` (layout ``g``).
+    order_z, order_g : (z.size,), (g.size,) int arrays or None
+        The solver's order of the variables and constraints: entry i of the solver's
+        vector is entry ``order_z[i]`` of the layout's (staged formulation,
+        :func:`staged_order`); ``problem``, ``lbx`` … ``ubg`` stay in layout order. None:
+        the layout's order.
     """
 
     problem: dict[str, ca.SX]
@@ -127,6 +142,8 @@ class Nlp:
     ubx: np.ndarray
     lbg: np.ndarray
     ubg: np.ndarray
+    order_z: np.ndarray | None = None
+    order_g: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -162,6 +179,11 @@ def prestabilised_input(K: ca.DM, x: Any, x_s: Any, v: Any) -> Any:
     return K @ (x - x_s) + v
 
 
+def _stage(a: Any, j: int) -> Any:
+    """Entry j of a per-stage list, or ``a`` itself when it is one value for all stages."""
+    return a[j] if isinstance(a, list) else a
+
+
 def predict(
     f: ca.Function, K: ca.DM, x: Any, V: Any, x_s: Any, r: int, X_hat: Any = None
 ) -> Prediction:
@@ -177,8 +199,8 @@ def predict(
         The initial state x̂_0.
     V : (m, N)
         The corrections, one column per stage.
-    x_s : (n,)
-        The steady state.
+    x_s : (n,) or list of N (n,)
+        The steady state (per stage in the staged formulation).
     r : int
         Number of perturbations (w = 0 here).
     X_hat : (n, N) or None
@@ -191,7 +213,7 @@ def predict(
     w0 = ca.DM.zeros(r)
     states, inputs, defects = [x], [], []
     for j in range(V.shape[1]):
-        uj = prestabilised_input(K, states[j], x_s, V[:, j])
+        uj = prestabilised_input(K, states[j], _stage(x_s, j), V[:, j])
         inputs.append(uj)
         nxt = f(states[j], uj, w0)
         if X_hat is None:
@@ -232,7 +254,8 @@ def ocp_cost(
     V : (m, N)
         The corrections v_j.
     steady : tuple
-        ``(x_s (n,), u_s (m,), y_s (p,))`` the artificial steady state, input and output.
+        ``(x_s (n,), u_s (m,), y_s (p,))`` the artificial steady state, input and output
+        (x_s, u_s lists of N per-stage values in the staged formulation).
     y_t : (p,)
         The target.
     d_N : (n,)
@@ -242,8 +265,8 @@ def ocp_cost(
     x_s, u_s, y_s = steady
     cost = ca.bilin(T, y_s - y_t, y_s - y_t)
     for j in range(V.shape[1]):
-        xj = states[j]
-        cost += ca.bilin(Q, xj - x_s, xj - x_s) + ca.bilin(R, V[:, j] - u_s, V[:, j] - u_s)
+        xj, xsj, usj = states[j], _stage(x_s, j), _stage(u_s, j)
+        cost += ca.bilin(Q, xj - xsj, xj - xsj) + ca.bilin(R, V[:, j] - usj, V[:, j] - usj)
     return cost + terminal_value(P, d_N)
 
 
@@ -298,7 +321,7 @@ def constraints(
     pred : Prediction
         The prediction's states, inputs and defects.
     steady : tuple
-        ``(x_s, u_s, y_s)``.
+        ``(x_s, u_s, y_s)``; staged: y_s is the list y_s,0 .. y_s,N (x_s, u_s are not used).
     d_N : (n,)
         The expression ``x̂_N − x_s``.
 
@@ -308,6 +331,8 @@ def constraints(
     """
     n, N = layout.n, layout.N
     xs, us, ys = steady
+    copies = ys[1:] if layout.staged else []
+    ys = ys[0] if layout.staged else ys
     inf = np.inf
     g: list[Any] = [*pred.defects, *pred.inputs]
     lbg = [np.zeros(n * len(pred.defects)), data.u_lo[:N].reshape(-1)]
@@ -319,6 +344,10 @@ def constraints(
     g += [terminal_value(ca.DM(data.P), d_N), ca.DM(data.A) @ ys]
     lbg += [np.array([-inf]), np.full(data.A.shape[0], -inf)]
     ubg += [np.array([data.rho]), data.b]
+    if copies:
+        g += [c - prev for prev, c in zip([ys, *copies[:-1]], copies, strict=True)]
+        lbg += [np.zeros(N * layout.p)]
+        ubg += [np.zeros(N * layout.p)]
     if not layout.closed_form:
         w0 = ca.DM.zeros(data.r)
         g += [xs - plant.f(xs, us, w0), ys - plant.h(xs, us)]
@@ -329,7 +358,8 @@ def constraints(
 
 def variable_bounds(data: OcpData, layout: OcpLayout) -> tuple[np.ndarray, np.ndarray]:
     """``(lbx, ubx)`` in the order of ``layout.z``: x̂_1..x̂_{N−1} in Z_π(j) and x̂_N in X
-    (multiple shooting), y_s in the bounding box of Y_t's vertices, x_s in X and u_s in U
+    (multiple shooting), y_s (and its copies) in the bounding box of Y_t's vertices, x_s in
+    X and u_s in U
     (when variables); the corrections v are free.
 
     Parameters
@@ -347,6 +377,9 @@ def variable_bounds(data: OcpData, layout: OcpLayout) -> tuple[np.ndarray, np.nd
         ubx[z["x_hat"]] = np.vstack([data.x_hi[1:N], data.x_max]).reshape(-1)
     lbx[z["y_s"]] = data.vertices.min(axis=0)
     ubx[z["y_s"]] = data.vertices.max(axis=0)
+    if layout.staged:  # the same (implied) box on every copy
+        lbx[z["y_s_copies"]] = np.tile(data.vertices.min(axis=0), N)
+        ubx[z["y_s_copies"]] = np.tile(data.vertices.max(axis=0), N)
     if not layout.closed_form:
         lbx[z["x_s"]], ubx[z["x_s"]] = data.x_min, data.x_max
         lbx[z["u_s"]], ubx[z["u_s"]] = data.u_min, data.u_max
@@ -376,14 +409,62 @@ def build_nlp(data: OcpData, plant: Plant, layout: OcpLayout) -> Nlp:
     Xh = ca.SX.sym("xh", n, N) if layout.multiple else None
     ys = ca.SX.sym("y_s", p)
     xs, us, extra = steady_variables(plant, layout, ys)
-    pred = predict(plant.f, ca.DM(data.K), x0, V, xs, data.r, Xh)
-    dN = pred.states[N] - xs  # one expression for the cost and the terminal constraint
-    cost = ocp_cost(data, pred.states, V, (xs, us, ys), yt, dN)
-    g, lbg, ubg = constraints(data, plant, layout, pred, (xs, us, ys), dN)
-    z = ca.vertcat(ca.vec(V), *([ca.vec(Xh)] if layout.multiple else []), ys, *extra)
+    if layout.staged:  # y_s,j for stage j, y_s,N for the terminal terms
+        Yc = ca.SX.sym("ysc", p, N)
+        ys_stage = [ys] + [Yc[:, j] for j in range(N)]
+        steady = [plant.closed_form(y) for y in ys_stage]
+        xs_stage, us_stage = [s[0] for s in steady], [s[1] for s in steady]
+        pred = predict(plant.f, ca.DM(data.K), x0, V, xs_stage[:N], data.r, Xh)
+        dN = pred.states[N] - xs_stage[N]
+        cost = ocp_cost(data, pred.states, V, (xs_stage[:N], us_stage[:N], ys), yt, dN)
+        g, lbg, ubg = constraints(data, plant, layout, pred, (xs, us, ys_stage), dN)
+        z = ca.vertcat(ca.vec(V), ca.vec(Xh), ys, ca.vec(Yc))
+    else:
+        pred = predict(plant.f, ca.DM(data.K), x0, V, xs, data.r, Xh)
+        dN = pred.states[N] - xs  # one expression for the cost and the terminal constraint
+        cost = ocp_cost(data, pred.states, V, (xs, us, ys), yt, dN)
+        g, lbg, ubg = constraints(data, plant, layout, pred, (xs, us, ys), dN)
+        z = ca.vertcat(ca.vec(V), *([ca.vec(Xh)] if layout.multiple else []), ys, *extra)
     lbx, ubx = variable_bounds(data, layout)
     problem = {"x": z, "p": ca.vertcat(x0, yt), "f": cost, "g": g}
-    return Nlp(problem, lbx, ubx, lbg, ubg)
+    if not layout.staged:
+        return Nlp(problem, lbx, ubx, lbg, ubg)
+    order_z, order_g = staged_order(layout)
+    return Nlp(problem, lbx, ubx, lbg, ubg, order_z, order_g)
+
+
+def staged_order(layout: OcpLayout) -> tuple[np.ndarray, np.ndarray]:
+    """The stage-by-stage order of the staged formulation (module docstring).
+
+    Parameters
+    ----------
+    layout : OcpLayout
+        A staged layout (closed form, no ``x_s, u_s`` variables).
+
+    Returns
+    -------
+    (order_z, order_g)
+        Index arrays (z.size,), (g.size,): entry i of the solver's vector is entry
+        ``order[i]`` of the layout's.
+    """
+    n, m, p, N = layout.n, layout.m, layout.p, layout.N
+    z, g = layout.z, layout.g
+
+    def idx(sl: slice, j: int, width: int) -> list[int]:
+        return list(range(sl.start + j * width, sl.start + (j + 1) * width))
+
+    oz = list(range(z["y_s"].start, z["y_s"].stop)) + idx(z["v"], 0, m)
+    og: list[int] = []
+    for j in range(N):
+        og += idx(g["defects"], j, n) + idx(g["copies"], j, p)  # gap_j: into stage j+1
+        og += idx(g["inputs"], j, m)  # con_j
+        if j == 0:
+            og += list(range(g["setpoints"].start, g["setpoints"].stop))
+        oz += idx(z["x_hat"], j, n) + idx(z["y_s_copies"], j, p)  # state of stage j+1
+        if j + 1 < N:
+            oz += idx(z["v"], j + 1, m)
+    og += list(range(g["terminal"].start, g["terminal"].stop))  # con_N
+    return np.array(oz, dtype=np.int64), np.array(og, dtype=np.int64)
 
 
 __all__ = [
@@ -395,6 +476,7 @@ __all__ = [
     "ocp_cost",
     "predict",
     "prestabilised_input",
+    "staged_order",
     "steady_variables",
     "terminal_value",
     "variable_bounds",

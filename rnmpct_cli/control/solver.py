@@ -3,7 +3,8 @@
 By default ``sqpmethod`` with qpOASES and the exact Hessian of the Lagrangian;
 ``ipopt`` is the alternative and the rescue of failed SQP solves and cold starts. The
 derivative functions both solvers evaluate every iteration (Hessian of the Lagrangian and
-Jacobians) are generated once and compiled to C when allowed (:mod:`.jit`). The solver and
+Jacobians) are generated once and compiled to C, of any size, in the background
+(:class:`~.jit.BackgroundCompile`, used by the controller). The solver and
 the independent check (:mod:`.check`) are wrapped in ONE CasADi function so that a step
 costs a single call from Python, evaluated in place (:class:`~.jit.InPlace`).
 """
@@ -13,6 +14,7 @@ from __future__ import annotations
 from typing import Any
 
 import casadi as ca
+import numpy as np
 
 from ..model.plant import Plant
 from . import jit
@@ -24,42 +26,44 @@ from .types import ControllerOptions
 Derivatives = dict[str, dict[str, ca.Function]]
 
 
-def derivative_functions(
-    nlp: Nlp, layout: OcpLayout, options: ControllerOptions
-) -> tuple[Derivatives, bool]:
-    """The derivative functions of both solvers, generated once.
-
-    ``sqpmethod`` evaluates the Hessian of the Lagrangian and ``jac_fg`` (f, ∇f, g,
-    ∂g/∂z); with ``options.compile`` these two are compiled to C
-    (:func:`rnmpct_cli.control.jit.compiled`) when they have at most ``compile_limit``
-    instructions. IPOPT is given thin wrappers of the same two functions (the upper
-    triangle of the Hessian, ``(g, ∂g/∂z)`` and ``(f, ∇f)``), so one library serves both
-    solvers and compiling costs one set of functions.
+def raw_derivatives(nlp: Nlp, options: ControllerOptions) -> tuple[ca.Function, ca.Function]:
+    """The two derivative functions ``sqpmethod`` evaluates every iteration, uncompiled:
+    the Hessian of the Lagrangian ``nlp_hess_l`` and ``nlp_jac_fg`` (f, ∇f, g, ∂g/∂z).
 
     Parameters
     ----------
     nlp : Nlp
         The problem.
-    layout : OcpLayout
-        Its layout.
     options : ControllerOptions
-        ``compile`` and ``compile_limit`` are used here.
+        The solver settings (the QP solver is irrelevant to the functions).
+    """
+    proto = make_solver("sqpmethod", nlp, options, {"sqpmethod": {}})
+    return proto.get_function("nlp_hess_l"), proto.get_function("nlp_jac_fg")
+
+
+def derivative_functions(hess: ca.Function, jac: ca.Function, layout: OcpLayout) -> Derivatives:
+    """The derivative functions of both solvers from those of :func:`raw_derivatives`
+    (compiled or not).
+
+    ``sqpmethod`` evaluates ``hess`` and ``jac`` as they are. IPOPT is given thin wrappers
+    of the same two functions (the upper triangle of the Hessian, ``(g, ∂g/∂z)`` and
+    ``(f, ∇f)``), so one library serves both solvers and compiling costs one set of
+    functions.
+
+    Parameters
+    ----------
+    hess : casadi.Function
+        ``nlp_hess_l (x, p, lam_f, lam_g) -> hess_gamma_x_x``.
+    jac : casadi.Function
+        ``nlp_jac_fg (x, p) -> (f, grad_f, g, jac_g)``.
+    layout : OcpLayout
+        The layout (sizes of z, g and the parameters).
 
     Returns
     -------
-    (derivatives, compiled)
-        ``{"sqpmethod": {...}, "ipopt": {...}}`` (nlpsol options) and whether the
-        functions are compiled.
+    dict
+        ``{"sqpmethod": {...}, "ipopt": {...}}`` (nlpsol options).
     """
-    proto = make_solver("sqpmethod", nlp, options, {"sqpmethod": {}})
-    hess, jac = proto.get_function("nlp_hess_l"), proto.get_function("nlp_jac_fg")
-    size = hess.n_instructions() + jac.n_instructions()
-    is_compiled = False
-    if options.compile and size <= options.compile_limit:
-        fast = jit.compiled([hess, jac])
-        if fast is not None:
-            hess, jac = fast
-            is_compiled = True
     z, p = ca.MX.sym("x", layout.z.size), ca.MX.sym("p", layout.n + layout.p)
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", layout.g.size)
     f, grad_f, g, jac_g = jac(z, p)
@@ -74,7 +78,25 @@ def derivative_functions(
         "jac_g": ca.Function("nlp_jac_g", [z, p], [g, jac_g], ["x", "p"], ["g", "jac_g_x"]),
         "grad_f": ca.Function("nlp_grad_f", [z, p], [f, grad_f], ["x", "p"], ["f", "grad_f_x"]),
     }
-    return {"sqpmethod": {"hess_lag": hess, "jac_fg": jac}, "ipopt": ipopt}, is_compiled
+    return {"sqpmethod": {"hess_lag": hess, "jac_fg": jac}, "ipopt": ipopt}
+
+
+def solver_problem(nlp: Nlp) -> tuple[dict[str, ca.SX], tuple[np.ndarray, ...]]:
+    """The problem and its bounds ``(lbx, ubx, lbg, ubg)`` in the solver's order
+    (``nlp.order_z``, ``nlp.order_g``; the layout's order when they are None).
+
+    Parameters
+    ----------
+    nlp : Nlp
+        The problem in layout order.
+    """
+    bounds = (nlp.lbx, nlp.ubx, nlp.lbg, nlp.ubg)
+    if nlp.order_z is None or nlp.order_g is None:
+        return nlp.problem, bounds
+    oz, og = nlp.order_z, nlp.order_g
+    pr = nlp.problem
+    problem = {"x": pr["x"][oz.tolist()], "p": pr["p"], "f": pr["f"], "g": pr["g"][og.tolist()]}
+    return problem, (nlp.lbx[oz], nlp.ubx[oz], nlp.lbg[og], nlp.ubg[og])
 
 
 def _ipopt_options(o: ControllerOptions) -> dict[str, Any]:
@@ -97,15 +119,16 @@ def _ipopt_options(o: ControllerOptions) -> dict[str, Any]:
     }
 
 
-def _sqp_options(o: ControllerOptions) -> dict[str, Any]:
+def _sqp_options(o: ControllerOptions, staged: bool) -> dict[str, Any]:
+    qpsol = o.staged_qpsol if staged else o.qpsol
     qp_opts: dict[str, Any] = {"error_on_fail": False}
-    if o.qpsol == "qpoases":
+    if qpsol == "qpoases":
         qp_opts.update({"printLevel": "none", "sparse": False})
-    elif o.qpsol == "qrqp":
+    elif qpsol == "qrqp":
         qp_opts.update({"print_iter": False, "print_header": False})
-    qp_opts.update(o.qpsol_options)
+    qp_opts.update(o.staged_qpsol_options if staged else o.qpsol_options)
     opts: dict[str, Any] = {
-        "qpsol": o.qpsol,
+        "qpsol": qpsol,
         "qpsol_options": qp_opts,
         "print_header": False,
         "print_iteration": False,
@@ -117,8 +140,9 @@ def _sqp_options(o: ControllerOptions) -> dict[str, Any]:
         "tol_pr": o.tol if o.tol_pr is None else o.tol_pr,
         "tol_du": o.tol if o.tol_du is None else o.tol_du,
     }
-    if o.convexify != "none":
-        opts["convexify_strategy"] = o.convexify
+    convexify = o.staged_convexify if staged else o.convexify
+    if convexify != "none":
+        opts["convexify_strategy"] = convexify
     return opts
 
 
@@ -138,12 +162,13 @@ def make_solver(
     derivatives : dict
         The derivative functions of each solver (:func:`derivative_functions`).
     """
+    problem, _ = solver_problem(nlp)
     if which == "ipopt":
         opts = {**_ipopt_options(options), **derivatives["ipopt"]}
-        return ca.nlpsol("rnmpct_ipopt", "ipopt", nlp.problem, opts)
-    opts = {**_sqp_options(options), **derivatives["sqpmethod"]}
+        return ca.nlpsol("rnmpct_ipopt", "ipopt", problem, opts)
+    opts = {**_sqp_options(options, nlp.order_z is not None), **derivatives["sqpmethod"]}
     with jit.quiet_stdout():
-        return ca.nlpsol("rnmpct_sqp", "sqpmethod", nlp.problem, opts)
+        return ca.nlpsol("rnmpct_sqp", "sqpmethod", problem, opts)
 
 
 def wrap_step(
@@ -172,17 +197,25 @@ def wrap_step(
     """
     inp = ca.MX.sym("in", layout.arg.size)
     a = layout.arg.split(inp)
+    _, (lbx, ubx, lbg, ubg) = solver_problem(nlp)
+    z0, lam_x0, lam_g0 = a["z"], a["lam_x"], a["lam_g"]
+    if nlp.order_z is not None and nlp.order_g is not None:  # into the solver's order
+        oz, og = nlp.order_z.tolist(), nlp.order_g.tolist()
+        z0, lam_x0, lam_g0 = z0[oz], lam_x0[oz], lam_g0[og]
     sol = solver(
-        x0=a["z"],
-        lam_x0=a["lam_x"],
-        lam_g0=a["lam_g"],
+        x0=z0,
+        lam_x0=lam_x0,
+        lam_g0=lam_g0,
         p=ca.vertcat(a["x"], a["y_t"]),
-        lbx=nlp.lbx,
-        ubx=nlp.ubx,
-        lbg=nlp.lbg,
-        ubg=nlp.ubg,
+        lbx=lbx,
+        ubx=ubx,
+        lbg=lbg,
+        ubg=ubg,
     )
-    z = sol["x"]
+    z, lam_x, lam_g = sol["x"], sol["lam_x"], sol["lam_g"]
+    if nlp.order_z is not None and nlp.order_g is not None:  # back to the layout's order
+        iz, ig = np.argsort(nlp.order_z).tolist(), np.argsort(nlp.order_g).tolist()
+        z, lam_x, lam_g = z[iz], lam_x[iz], lam_g[ig]
     v = ca.reshape(z[layout.z["v"]], layout.m, layout.N)
     ys = z[layout.z["y_s"]]
     if layout.closed_form:
@@ -190,8 +223,15 @@ def wrap_step(
     else:
         xs, us = z[layout.z["x_s"]], z[layout.z["u_s"]]
     viol, cost, u0, xp = check(a["x"], v, ys, xs, us, a["y_t"])
-    out = ca.vertcat(z, sol["lam_x"], sol["lam_g"], xs, us, viol, cost, u0, ca.vec(xp))
+    out = ca.vertcat(z, lam_x, lam_g, xs, us, viol, cost, u0, ca.vec(xp))
     return jit.InPlace(ca.Function(f"{solver.name()}_step", [inp], [out]))
 
 
-__all__ = ["Derivatives", "derivative_functions", "make_solver", "wrap_step"]
+__all__ = [
+    "Derivatives",
+    "derivative_functions",
+    "make_solver",
+    "raw_derivatives",
+    "solver_problem",
+    "wrap_step",
+]

@@ -41,8 +41,50 @@ FALLBACK_STATUSES = (
     SolveStatus.FALLBACK_DEADLINE,
 )
 
-#: The two ways of writing the predictions of P_Np.
-SHOOTING = ("single", "multiple")
+#: The ways of writing the predictions of P_Np (``"staged"``: multiple shooting with y_s
+#: copied to every stage, for a structure-exploiting QP; see :mod:`rnmpct_cli.control.ocp`),
+#: and ``"rule"``: one of them chosen by :func:`choose_shooting`.
+SHOOTING = ("single", "multiple", "staged", "rule")
+
+#: :func:`choose_shooting` keeps single shooting while its dense Hessian of the
+#: Lagrangian, (N_p·m + p)² entries, has at most this many.
+DENSE_HESSIAN_LIMIT = 1600
+
+
+def choose_shooting(N: int, m: int, p: int, closed_form: bool, staged_available: bool) -> str:
+    """The formulation of P_Np chosen by a work estimate (deterministic: never by a timing).
+
+    Single shooting eliminates the states: its Hessian of the Lagrangian is dense, with
+    ``(N m + p)²`` entries, and its derivative code grows as N² (four-tank: 22k
+    instructions at N_p = 4, 234k at 16, 860k at 32, 3.3M at 64; compiling 860k takes
+    200 s) and the dense QP (qpOASES) as N³. The staged formulation is linear in N (9k, 37k
+    … 151k instructions; HPIPM's Riccati recursion is linear in N) but its interior-point
+    QP costs more per SQP iteration. Measured on the four-tank
+    (``benchmarks/bench_controller.py``, compiled derivatives, median step): N_p = 4
+    single 0.26 ms vs staged 0.44 ms, N_p = 16 0.60 vs 1.29 ms, N_p = 32 staged 1.4 ms
+    vs single 11.5 ms (not compiled). Hence single shooting while
+    ``(N m + p)² ≤ DENSE_HESSIAN_LIMIT`` (N_p ≤ 19 on the four-tank), staged beyond.
+
+    Parameters
+    ----------
+    N : int
+        The horizon N_p.
+    m, p : int
+        Numbers of inputs and outputs.
+    closed_form : bool
+        The plant gives g_x, g_u in closed form (the staged formulation needs it).
+    staged_available : bool
+        The staged QP solver is available (``casadi.has_conic("hpipm")``).
+
+    Returns
+    -------
+    str
+        ``"single"`` or ``"staged"``.
+    """
+    dense = (N * m + p) ** 2
+    if dense <= DENSE_HESSIAN_LIMIT or not (closed_form and staged_available):
+        return "single"
+    return "staged"
 
 
 @dataclass(frozen=True)
@@ -55,14 +97,22 @@ class ControllerOptions:
     qpsol : QP solver of ``sqpmethod``; ``"qpoases"`` (default; it copes with the indefinite
         exact Hessian) or another CasADi conic plugin (e.g. ``"qrqp"``).
     qpsol_options : extra options of the QP solver.
-    shooting : ``"single"`` (default: the predicted states x̂ are eliminated) or
-        ``"multiple"`` (x̂_1..x̂_N are variables, with the dynamics as equalities). The N·n
+    shooting : ``"rule"`` (default: :func:`choose_shooting` decides between ``"single"`` and
+        ``"staged"`` by the problem's size; the controller's ``shooting`` attribute holds
+        the choice), ``"single"`` (the predicted states x̂ are eliminated), ``"staged"``
+        (multiple shooting with y_s carried as a state, solved with HPIPM,
+        :mod:`rnmpct_cli.control.ocp`) or ``"multiple"`` (x̂_1..x̂_N are variables, with
+        the dynamics as equalities, dense QP). The N·n
         extra variables of multiple shooting make the dense QP of qpOASES, the larger part
         of a step once the derivatives are compiled, slower at every N_p
         (``benchmarks/bench_controller.py``, median step: N_p = 4 0.24 vs 0.17 ms,
         N_p = 16 3.5 vs 1.1 ms). Cold starts go to IPOPT, and single shooting lost none of
         them: on 1160 cold starts (random states in X, two designs) both formulations
         solved exactly the same ones.
+    staged_qpsol : QP solver of ``sqpmethod`` in the staged formulation (``"hpipm"``, the
+        Riccati-based interior point QP solver of the OCP structure).
+    staged_qpsol_options : extra options of that QP solver.
+    staged_convexify : ``convexify_strategy`` of ``sqpmethod`` in the staged formulation.
     max_iter : iteration limit of the solver.
     tol : ``tol`` of IPOPT, and of ``sqpmethod`` where ``tol_pr`` / ``tol_du`` is None.
     tol_pr : primal tolerance of ``sqpmethod`` (largest constraint violation at
@@ -83,21 +133,23 @@ class ControllerOptions:
     convexify : ``convexify_strategy`` of ``sqpmethod``: ``"none"`` (default),
         ``"regularize"``, ``"eigen-clip"`` or ``"eigen-reflect"``.
     compile : compile the derivative functions the solvers evaluate every iteration
-        (Hessian of the Lagrangian, Jacobians) to C, cached on disk by
-        :func:`rnmpct_cli.control.jit.compiled`: bit-for-bit the same values, about 6 times
-        faster. Without a C compiler the uncompiled functions are used (the controller's
-        ``compiled`` attribute says which).
-    compile_limit : largest number of instructions of those functions that is compiled.
-        Compiling takes longer than linearly in their size (four-tank, gcc -O1: 22k
-        instructions (N_p = 4, single shooting) 2.4 s, 69k (N_p = 8) 11 s, 234k
-        (N_p = 16) 23 s, 860k (N_p = 32) 200 s), once per machine thanks to the cache;
-        beyond the limit the uncompiled functions are used.
+        (Hessian of the Lagrangian, Jacobians) to C, cached on disk per machine: bit-for-bit
+        the same values, about 6 times faster. Any size is compiled: a library in the cache
+        is loaded at construction; otherwise a background process compiles it (four-tank,
+        gcc -O1: 22k instructions 2.4 s, staged N_p = 16 (56k) 15 s, N_p = 32 (112k) 32 s)
+        while the uncompiled functions serve, and it is swapped in at the next
+        :meth:`~rnmpct_cli.control.controller.TrackingMPC.reset` after it is ready
+        (``compile_state``, ``wait_compiled``). Without a C compiler the uncompiled
+        functions are used (the controller's ``compiled`` attribute says which).
     """
 
     solver: str = "sqpmethod"
     qpsol: str = "qpoases"
     qpsol_options: dict[str, Any] = field(default_factory=dict)
-    shooting: str = "single"
+    shooting: str = "rule"
+    staged_qpsol: str = "hpipm"
+    staged_qpsol_options: dict[str, Any] = field(default_factory=dict)
+    staged_convexify: str = "none"
     max_iter: int = 50
     tol: float = 1e-9
     tol_pr: float | None = 1e-7
@@ -108,14 +160,15 @@ class ControllerOptions:
     rescue_max_iter: int = 40
     convexify: str = "none"
     compile: bool = True
-    compile_limit: int = 40_000
 
     def validate(self) -> None:
         """Raise ValueError on an unknown ``solver`` or ``shooting``."""
         if self.solver not in ("sqpmethod", "ipopt"):
             raise ValueError(f"unknown solver {self.solver!r} (sqpmethod or ipopt)")
         if self.shooting not in SHOOTING:
-            raise ValueError(f"unknown shooting {self.shooting!r} (single or multiple)")
+            raise ValueError(
+                f"unknown shooting {self.shooting!r} (single, multiple, staged or rule)"
+            )
 
 
 @dataclass(frozen=True, eq=False)
@@ -154,4 +207,12 @@ class StepResult:
     message: str = ""
 
 
-__all__ = ["FALLBACK_STATUSES", "SHOOTING", "ControllerOptions", "SolveStatus", "StepResult"]
+__all__ = [
+    "DENSE_HESSIAN_LIMIT",
+    "FALLBACK_STATUSES",
+    "SHOOTING",
+    "ControllerOptions",
+    "SolveStatus",
+    "StepResult",
+    "choose_shooting",
+]

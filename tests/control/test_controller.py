@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import casadi as ca
 import numpy as np
 import pytest
 from conftest import paper_design
@@ -28,6 +29,7 @@ from rnmpct_cli.control import (
     StepResult,
     TrackingMPC,
 )
+from rnmpct_cli.control.types import choose_shooting
 from rnmpct_cli.design.types import Design
 from rnmpct_cli.model.plant import Plant, steady_state
 
@@ -145,6 +147,42 @@ def test_single_shooting_and_no_closed_form_agree(case, ctrl) -> None:
             assert independent_violation(design, plant, x, res) <= TOL
 
 
+def test_staged_and_single_shooting_closed_loops_agree(case, ctrl) -> None:
+    """The staged formulation (multiple shooting, y_s carried as a state, HPIPM) and the
+    default (single shooting, qpOASES) drive the same closed loop to solver tolerance."""
+    design, plant = case
+    if not ca.has_conic("hpipm"):
+        pytest.skip("no HPIPM in this casadi")
+    staged = TrackingMPC(design, plant, ControllerOptions(shooting="staged"))
+    assert staged.shooting == "staged" and ctrl.shooting == "single"
+    w = np.array([0.005, -0.005])
+    for yt in TARGETS[:2]:
+        xa, ra = _closed_loop(ctrl, plant, design.spec.scenario.x0, yt, w, 25)
+        xb, rb = _closed_loop(staged, plant, design.spec.scenario.x0, yt, w, 25)
+        assert [r.status for r in ra] == [r.status for r in rb]
+        assert np.abs(np.array(xa) - np.array(xb)).max() <= 1e-6
+        for a, b in zip(ra, rb, strict=True):  # inputs (pump flows ~ 2): 1e-6 relative
+            assert np.abs(a.u - b.u).max() <= 1e-6 * max(1.0, np.abs(a.u).max())
+        assert all(
+            independent_violation(design, plant, x, r) <= TOL
+            for x, r in zip(xb[:-1], rb, strict=True)
+        )
+
+
+def test_rule_chooses_the_formulation_by_size(case) -> None:
+    """Single shooting while its dense Hessian is small, staged beyond; staged needs a
+    closed form and HPIPM."""
+    assert choose_shooting(4, 2, 2, True, True) == "single"
+    assert choose_shooting(19, 2, 2, True, True) == "single"  # (19·2 + 2)² = 1600
+    assert choose_shooting(20, 2, 2, True, True) == "staged"
+    assert choose_shooting(64, 2, 2, False, True) == "single"
+    assert choose_shooting(64, 2, 2, True, False) == "single"
+    design, plant = case
+    no_cf = dataclasses.replace(plant, closed_form=None)
+    with pytest.raises(ValueError, match="closed form"):
+        TrackingMPC(design, no_cf, ControllerOptions(shooting="staged"))
+
+
 def _closed_loop(
     ctrl: TrackingMPC, plant: Plant, x0: np.ndarray, yt: np.ndarray, w: np.ndarray, steps: int
 ) -> tuple[list[np.ndarray], list[StepResult]]:
@@ -255,7 +293,7 @@ def test_options_are_validated(case) -> None:
         TrackingMPC(design, plant, ControllerOptions(shooting="collocation"))
     with pytest.raises(ValueError, match="shooting"):  # "auto" was another name of "single"
         ControllerOptions(shooting="auto").validate()
-    assert ControllerOptions().shooting == "single"
+    assert ControllerOptions().shooting == "rule"
 
 
 def test_compiled_derivatives_change_no_bit_of_the_closed_loop(case) -> None:
@@ -264,8 +302,8 @@ def test_compiled_derivatives_change_no_bit_of_the_closed_loop(case) -> None:
     design, plant = case
     fast = TrackingMPC(design, plant)
     slow = TrackingMPC(design, plant, ControllerOptions(compile=False))
-    assert not slow.compiled
-    if not fast.compiled:
+    assert not slow.compiled and slow.compile_state is None
+    if not fast.wait_compiled():
         pytest.skip("no C compiler: nothing compiled")
     w = np.array([0.005, -0.005])
     for yt in TARGETS[:2]:

@@ -71,6 +71,42 @@ def test_failed_compilation_returns_none(tmp_path: Path, monkeypatch: pytest.Mon
     assert not list((tmp_path / "cache").glob("rnmpct_*.so"))
 
 
+@needs_cc
+def test_background_compile_serves_once_ready_and_is_cached(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("RNMPCT_CACHE_DIR", str(tmp_path / "cache"))
+    funs = _functions()
+    job = jit.BackgroundCompile(funs)
+    assert job.state is jit.CompileState.COMPILING  # nothing in this cache yet
+    fast = job.result(wait=True)
+    assert job.state is jit.CompileState.READY and fast is not None
+    rng = np.random.default_rng(2)
+    for _ in range(10):
+        args = [rng.uniform(0.05, 2.0, 3), rng.uniform(-1.0, 1.0, 2)]
+        for f, g in zip(funs, fast, strict=True):
+            for a, b in zip(f.call(args), g.call(args), strict=True):
+                assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
+    assert len(list((tmp_path / "cache").glob("rnmpct_*.so"))) == 1
+    assert not list((tmp_path / "cache").glob(".build-*"))  # build folder removed
+    again = jit.BackgroundCompile(_functions())  # in the cache: loaded at once
+    assert again.state is jit.CompileState.READY and again.result() is not None
+
+
+@needs_cc
+def test_background_compile_failure_is_a_state(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("RNMPCT_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(jit, "CFLAGS", (*jit.CFLAGS, "--no-such-flag-rnmpct"))
+    job = jit.BackgroundCompile(_functions())
+    assert job.result(wait=True) is None and job.state is jit.CompileState.FAILED
+    assert not list((tmp_path / "cache").glob("rnmpct_*.so"))
+    assert not list((tmp_path / "cache").glob(".build-*"))
+    monkeypatch.setattr(jit, "_compiler", lambda: None)
+    assert jit.BackgroundCompile(_functions()).state is jit.CompileState.FAILED
+
+
 def test_in_place_matches_a_python_call() -> None:
     f, g = _functions()
     x = ca.SX.sym("x", 2)
