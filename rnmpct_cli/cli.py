@@ -547,7 +547,13 @@ def simulate(
     ] = None,
     steps: Annotated[int | None, typer.Option(help="Total samples (scales the schedule).")] = None,
     x0: Annotated[str | None, typer.Option(help="Initial state 'x1,...' (default: spec).")] = None,
-    workers: Annotated[int, typer.Option(help="Local worker processes (0 = all cores).")] = 0,
+    workers: Annotated[
+        int,
+        typer.Option(
+            help="Local worker processes (0 = by the sweep's size: 1 per 20,000 samples, "
+            "at most the cores)."
+        ),
+    ] = 0,
     scheduler: Annotated[
         str | None,
         typer.Option(help="dask.distributed scheduler address: run the sweep on that cluster."),
@@ -566,6 +572,7 @@ def simulate(
     from .io.atomic import check_output
     from .sim import (
         Results,
+        default_workers,
         expand_schedule,
         scenario_set,
         spec_schedule,
@@ -622,8 +629,11 @@ def simulate(
         scen = scenario_set(
             s, x_init, y_t, w=wv, w_grid=w_grid, w_random=w_random, w_vertices=w_vertices, seed=seed
         )
-        n_workers = workers if workers > 0 else (os.cpu_count() or 1)
-        results = _sweep_with_progress(artifact, scen, min(n_workers, len(scen)), scheduler)
+        if workers > 0:
+            n_workers = min(workers, len(scen))
+        else:
+            n_workers = default_workers(len(scen), scen[0].steps, os.cpu_count() or 1)
+        results = _sweep_with_progress(artifact, scen, n_workers, scheduler)
         write_results(output, Results.from_spec(results, s), file_sha256(artifact), _command())
         out.print(f"wrote {output} ({len(results)} run(s))")
         return _print_runs(d, results, plots)

@@ -37,11 +37,12 @@ from .scenarios import (
     start_outside_box,
     unreachable_targets,
 )
-from .sweep import design_fingerprint, run_sweep
+from .sweep import SAMPLES_PER_WORKER, default_workers, design_fingerprint, run_sweep
 
 __all__ = [
     "PAPER_GRID_FRACTIONS",
     "RUN_ARRAYS",
+    "SAMPLES_PER_WORKER",
     "SCHEMA_VERSION",
     "Results",
     "RunResult",
@@ -49,6 +50,7 @@ __all__ = [
     "Scenario",
     "Signals",
     "constant_w_scenarios",
+    "default_workers",
     "design_fingerprint",
     "expand_schedule",
     "export_results",

@@ -94,6 +94,34 @@ def _chunks(
     return [idx[i : i + size] for i in range(0, len(idx), size)]
 
 
+#: Samples (runs × steps) per local worker process below which one more worker does not pay
+#: (:func:`default_workers`).
+SAMPLES_PER_WORKER = 20_000
+
+
+def default_workers(runs: int, steps: int, cores: int) -> int:
+    """The number of local worker processes of a sweep when none is asked for.
+
+    A worker process costs about 1 s of CPU before its first sample (interpreter, CasADi,
+    the controller), a four-tank sample about 0.2-0.6 ms, so a second worker pays from a
+    few thousand samples on an idle machine; on this 2-core machine shared with other jobs
+    (load 8) two workers ran the 100 × 400 ``--w-grid`` sweep in 108 s against 121 s for
+    one. Rule (deterministic, never timed), with a margin of about 5 over the idle
+    break-even for a loaded machine: one worker per ``SAMPLES_PER_WORKER`` samples, at
+    least 1, at most ``cores`` and ``runs``.
+
+    Parameters
+    ----------
+    runs : int
+        Number of runs.
+    steps : int
+        Samples per run.
+    cores : int
+        Cores of the machine.
+    """
+    return max(1, min(cores, runs, (runs * steps) // SAMPLES_PER_WORKER))
+
+
 def run_sweep(
     design_path_or_design: str | os.PathLike[str] | Design,
     scenarios: Sequence[Scenario],
@@ -182,4 +210,4 @@ def _run_dask(
             client.close()
 
 
-__all__ = ["design_fingerprint", "run_sweep"]
+__all__ = ["SAMPLES_PER_WORKER", "default_workers", "design_fingerprint", "run_sweep"]

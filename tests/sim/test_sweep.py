@@ -10,9 +10,11 @@ from rnmpct_cli.control import TrackingMPC
 from rnmpct_cli.design.types import Design
 from rnmpct_cli.model.plant import Plant
 from rnmpct_cli.sim import (
+    SAMPLES_PER_WORKER,
     RunResult,
     Scenario,
     constant_w_scenarios,
+    default_workers,
     paper_grid,
     random_w_scenarios,
     run_sweep,
@@ -77,3 +79,15 @@ def test_sweep_dask_matches_local_processes(case, local_sweep) -> None:
     assert len(remote) == len(scen)
     for a, b, c in zip(local, remote, via_client, strict=True):
         assert runs_identical(a, b) and runs_identical(a, c)
+
+
+def test_default_workers_grows_with_the_samples_only() -> None:
+    """One worker until a sweep has SAMPLES_PER_WORKER samples per extra worker; never more
+    than the cores or the runs, never 0."""
+    assert default_workers(1, 400, 8) == 1
+    assert default_workers(49, 400, 2) == 1  # 19,600 samples: one worker
+    assert default_workers(100, 400, 2) == 2  # --w-grid: 40,000 samples
+    assert default_workers(100, 400, 1) == 1
+    assert default_workers(3, 10**6, 8) == 3
+    assert default_workers(1000, 400, 64) == 400_000 // SAMPLES_PER_WORKER
+    assert default_workers(0, 0, 2) == 1
