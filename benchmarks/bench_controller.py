@@ -1,6 +1,7 @@
 """Per-step time of TrackingMPC against a plain casadi.Opti + IPOPT baseline.
 
-Run as ``python benchmarks/bench_controller.py [--steps 200] [--growth-steps 80]``.
+Run as ``python benchmarks/bench_controller.py [--steps 200] [--growth-steps 80]
+[--horizons 4,8,16,32,64]``.
 
 In one process, on the four-tank case study with the paper's K, P, L_x, printed F(0) row
 and ρ = 0.1273 (Y_t ⊆ [0.35, 0.95]², see ``rnmpct_cli.design.given.design_from_tables``) and
@@ -15,12 +16,21 @@ the constant perturbation w = (0.005, −0.005):
 3. the largest difference of the two closed loops (states, outputs, inputs) and the ratio
    of the median per-step times (each step: everything from the measured state to the
    applied input);
-4. the growth of the median step time with N_p in (4, 8, 16, 32), for single shooting
-   (the default), multiple shooting and the baseline. For N_p > 4 the stage
-   bounds beyond j = 4 repeat those of stage 4 (R(j) = R(4)): the published tubes grow
-   with the spectral radius 1.1 of L_x and leave no admissible setpoint at N_p = 32, so the
-   padded tubes keep the problem the same size-for-size apart from N_p. Y_t and ρ are kept.
+4. the growth of the median step time with N_p in (4, 8, 16, 32, 64), for single
+   shooting (qpOASES), the staged formulation (multiple shooting with y_s as a state,
+   HPIPM) and the baseline, with the formulation the default ``shooting="rule"`` picks
+   (``choose_shooting``, a size rule, never a timing) and whether it was the faster of the
+   two here, and the ratio of the rule's step to the baseline's, measured side by side.
+   Derivatives are compiled (waited for; the cache makes that once per machine) except
+   single shooting beyond ``--compile-single-up-to`` (N_p = 32: 860k instructions, about
+   200 s of gcc; 64: 3.3M), run with ``compile=False``: those rows say "not compiled".
+   For N_p > 4 the stage bounds beyond j = 4 repeat those of stage 4 (R(j) = R(4)): the
+   published tubes grow with the spectral radius 1.1 of L_x and leave no admissible
+   setpoint at N_p = 32, so the padded tubes keep the problem the same size-for-size apart
+   from N_p. Y_t and ρ are kept. The largest state difference of each closed loop from
+   the baseline's is printed.
 
+Times are wall-clock medians; the machine's load (``os.getloadavg``) is printed with them.
 Exit code 1 when the closed loops differ by more than 1e-6 in the states.
 """
 
@@ -28,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 import time
 from pathlib import Path
@@ -41,6 +52,7 @@ sys.path.insert(0, str(ROOT / "tests"))  # paper_values: the paper's printed num
 import paper_values as paper  # noqa: E402
 
 from rnmpct_cli.control import ControllerOptions, TrackingMPC  # noqa: E402
+from rnmpct_cli.control.types import choose_shooting  # noqa: E402
 from rnmpct_cli.design.tubes import tightened_bounds  # noqa: E402
 from rnmpct_cli.design.types import (  # noqa: E402
     Design,
@@ -165,6 +177,13 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=200, help="samples of the comparison run")
     ap.add_argument("--growth-steps", type=int, default=80, help="samples per N_p")
     ap.add_argument("--no-baseline-growth", action="store_true")
+    ap.add_argument("--horizons", default="4,8,16,32,64", help="N_p of the growth table")
+    ap.add_argument(
+        "--compile-single-up-to",
+        type=int,
+        default=16,
+        help="largest N_p whose single-shooting derivatives are compiled (waited for)",
+    )
     args = ap.parse_args()
 
     design, plant = paper_design()
@@ -199,24 +218,40 @@ def main() -> int:
     print(f"  agreement of the states to 1e-6: {'PASS' if agree else 'FAIL'}")
 
     print("growth with N_p (padded tubes, same Y_t and rho), median step [ms]:")
-    print("  N_p   single-shooting (default)  multiple-shooting  Opti+IPOPT")
+    print(f"  load average {os.getloadavg()[0]:.2f}")
+    print("  N_p   single (qpOASES)        staged (HPIPM)   Opti+IPOPT  rule    faster  rule/IPOPT")
     y_g = y_t[: args.growth_steps]
-    for N in (4, 8, 16, 32):
+    horizons = [int(h) for h in args.horizons.split(",")]
+    for N in horizons:
         dN = padded(design, N)
-        row = []
-        for shooting in ("single", "multiple"):
-            c = TrackingMPC(dN, plant, ControllerOptions(shooting=shooting))
+        times, loops, notes = {}, {}, {}
+        for shooting in ("single", "staged"):
+            comp = shooting == "staged" or N <= args.compile_single_up_to
+            c = TrackingMPC(dN, plant, ControllerOptions(shooting=shooting, compile=comp))
+            c.wait_compiled()
             rec_g: list[tuple[int, int]] = []
-            _, _, _, t_c = closed_loop(mpc_step(c, rec_g), plant, x0, y_g)
+            X, _, _, t_c = closed_loop(mpc_step(c, rec_g), plant, x0, y_g)
             bad = sum(r[0] != 0 for r in rec_g)
-            row.append(f"{np.median(t_c) * 1e3:8.3f}" + (f" ({bad} not solved)" if bad else ""))
+            times[shooting], loops[shooting] = float(np.median(t_c)), X
+            notes[shooting] = "" if c.compiled else " not compiled"
+            notes[shooting] += f" ({bad} not solved)" if bad else ""
+        rule = choose_shooting(N, spec.m, spec.p, True, True)
+        faster = min(times, key=times.__getitem__)
         if args.no_baseline_growth:
-            row.append("       -")
+            base_txt, ratio, dev = "       -", "-", ""
         else:
             b = OptiBaseline(dN, plant)
-            _, _, _, t_b = closed_loop(b.step, plant, x0, y_g)
-            row.append(f"{np.median(t_b) * 1e3:8.3f}")
-        print(f"  {N:3d}   {row[0]:>25}  {row[1]:>17}  {row[2]:>10}")
+            Xb, _, _, t_b = closed_loop(b.step, plant, x0, y_g)
+            tb = float(np.median(t_b))
+            base_txt, ratio = f"{tb * 1e3:8.3f}", f"{times[rule] / tb:.3f}"
+            dev = "  max|dx| vs IPOPT: " + ", ".join(
+                f"{k} {np.abs(loops[k] - Xb).max():.1e}" for k in loops
+            )
+        cols = [f"{times[k] * 1e3:8.3f}{notes[k]}" for k in ("single", "staged")]
+        print(
+            f"  {N:3d}   {cols[0]:<22}  {cols[1]:<15}  {base_txt:>10}  {rule:<6}  "
+            f"{'yes' if faster == rule else 'NO':<6}  {ratio}{dev}"
+        )
     return 0 if agree else 1
 
 

@@ -15,8 +15,10 @@ Fallback (Lemma 1, :mod:`.fallback`): when the solve fails or is rejected, the c
 applies the shifted previous plan ``(v_1, …, v_{N_p−1}, u_s(y_s))`` with the SAME ``y_s``,
 its prediction recomputed from the measured ``x``. With no previous plan (the first sample
 after construction or :meth:`TrackingMPC.reset`) a failed cold start is retried once with
-IPOPT; if that fails too the status is :attr:`SolveStatus.INFEASIBLE_START` and the safe
-action is ``u = clip_U(u_s(y_s*))``, the steady input of the best admissible output
+IPOPT (in single shooting, first a phase-1 problem: when the least largest constraint
+violation it finds exceeds ``options.phase1_margin`` IPOPT is not run); if that fails too
+the status is :attr:`SolveStatus.INFEASIBLE_START` and the safe action is
+``u = clip_U(u_s(y_s*))``, the steady input of the best admissible output
 ``y_s* = argmin_{y ∈ Y_t} ‖y − y_t‖²_T``. :meth:`TrackingMPC.step` never raises on a
 solver problem or a bad measurement (wrong length, not numeric, not finite: status
 INVALID_INPUT) and never returns NaN. Given a time ``budget`` it discards a point found
@@ -41,7 +43,7 @@ from .jit import BackgroundCompile, CompileState, InPlace, quiet_stdout
 from .layout import OcpLayout, shift_stages
 from .ocp import OcpData, build_nlp
 from .projection import project_to_polytope
-from .solver import derivative_functions, make_solver, raw_derivatives, wrap_step
+from .solver import Phase1, derivative_functions, make_solver, raw_derivatives, wrap_step
 from .types import ControllerOptions, SolveStatus, StepResult, choose_shooting
 
 #: IPOPT cold starts remembered by :meth:`TrackingMPC._call` (the oldest is dropped).
@@ -163,6 +165,8 @@ class TrackingMPC:
         self.solver: ca.Function
         self._fun: InPlace
         self._fun_ipopt: InPlace | None = None
+        self._p1_memo: dict[bytes, tuple[np.ndarray, int]] = {}
+        self._p1: Phase1 | None = None  # the phase-1 problem, built on first use
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -225,6 +229,8 @@ class TrackingMPC:
             if self.options.solver == "ipopt":
                 self._fun_ipopt = self._fun
                 self._memo.clear()
+        self._p1_z: np.ndarray | None = None  # the last phase-1 point of this run
+        self._p1_fun: InPlace | None = None  # this run's phase-1 solver (fresh memory)
         self._plan: Plan | None = None
         self._z: np.ndarray | None = None
         self._lam_x: np.ndarray | None = None
@@ -410,7 +416,12 @@ class TrackingMPC:
         guess = self._guess(x)
         rescue = self.options.rescue_with_ipopt and self.options.solver != "ipopt"
         if self._plan is None and rescue:
+            infeasible, p_it, p_dt, p_msg = self._phase1(guess[0], x, y_t)
+            if infeasible:
+                reason = SolveStatus.FALLBACK_SOLVER_FAILED
+                return _failed_solve(p_dt, p_msg), reason, p_it, p_dt, p_msg
             sol = self._call(self._ipopt(), guess, x, y_t)
+            sol = sol._replace(seconds=sol.seconds + p_dt, iterations=sol.iterations + p_it)
             rescue = False
         else:
             sol = self._call(self._fun, guess, x, y_t)
@@ -434,6 +445,59 @@ class TrackingMPC:
             if sol2.ok:
                 sol = sol2
         return sol, reason, iters, dt, msg
+
+    def _phase1(
+        self, z0: np.ndarray, x: np.ndarray, y_t: np.ndarray
+    ) -> tuple[bool, int, float, str]:
+        """The phase-1 test of a cold start (``options.phase1_margin``): ``(infeasible,
+        iterations, seconds, message)``. Warm-started from this run's previous phase-1
+        point. The first call of a run (the same for every run of a sweep) is solved by a
+        fresh instance and remembered by its input, as IPOPT's cold starts are; the second
+        call gets a fresh instance whether the first was remembered or not, so every run's
+        phase-1 solves depend on that run only."""
+        margin = self.options.phase1_margin
+        if margin is None or self.layout.multiple:
+            return False, 0, 0.0, ""
+        start = z0 if self._p1_z is None else self._p1_z
+        t0 = time.perf_counter()
+        inp = np.concatenate([start, x, y_t])
+        key = inp.tobytes() if self._p1_z is None else None
+        if key is not None and key in self._p1_memo:
+            out, iters = self._p1_memo[key]
+            out = out.copy()
+        else:
+            if self._p1 is None:
+                self._p1 = Phase1(self.nlp, self.layout, self.options)
+            if self._p1_fun is None or key is not None:
+                self._p1_fun = self._p1.fresh()
+            fun = self._p1_fun
+            fun.ins[0][:] = inp
+            try:
+                fun()
+            except RuntimeError:  # an evaluation error: no verdict, IPOPT decides
+                return False, 0, time.perf_counter() - t0, ""
+            st = fun.stats()
+            iters = int(st.get("iter_count", 0))
+            if not st.get("success", False):
+                return False, iters, time.perf_counter() - t0, ""
+            out = fun.outs[0].copy()
+            if key is not None:
+                self._p1_fun = None  # the second call of the run: fresh memory, as after a hit
+                if len(self._p1_memo) >= _MEMO_SIZE:
+                    del self._p1_memo[next(iter(self._p1_memo))]
+                self._p1_memo[key] = (out.copy(), iters)
+        dt = time.perf_counter() - t0
+        s_star = float(out[-1])
+        if not np.isfinite(out).all():
+            return False, iters, dt, ""
+        self._p1_z = out[:-1].copy()
+        if s_star <= margin:
+            return False, iters, dt, ""
+        msg = (
+            f"phase 1: least largest constraint violation {s_star:.3g} > {margin:g} "
+            "(local): no feasible point, IPOPT not run"
+        )
+        return True, iters, dt, msg
 
     # ------------------------------------------------------------------ the step
 

@@ -171,6 +171,80 @@ def make_solver(
         return ca.nlpsol("rnmpct_sqp", "sqpmethod", problem, opts)
 
 
+class Phase1:
+    """The phase-1 problem of P_Np, solved from a guess, as one in-place function.
+
+    ``min_{z, s} s`` s.t. ``lbg − s ≤ g(z, x, y_t) ≤ ubg + s`` (finite bounds only),
+    ``lbx ≤ z ≤ ubx``, ``s ≥ 0``: the least largest constraint violation s* reachable
+    from the guess (a local minimum: the problem is not convex). ``sqpmethod`` + qpOASES,
+    exact Hessian, tolerances 1e-9; started at ``s`` = the guess's largest violation, so
+    the start is feasible. Its derivative functions are generated once here;
+    :meth:`fresh` makes a new solver instance from them (qpOASES hot-starts from its
+    previous QP, so a fresh instance makes a solve a function of its input only). The
+    function's input is ``(z0 (z.size), x (n), y_t (p))``, its output ``(z, s)``
+    (z.size + 1).
+
+    Parameters
+    ----------
+    nlp : Nlp
+        The problem (layout order).
+    layout : OcpLayout
+        Its layout.
+    options : ControllerOptions
+        ``max_iter`` is used.
+    """
+
+    def __init__(self, nlp: Nlp, layout: OcpLayout, options: ControllerOptions) -> None:
+        pr = nlp.problem
+        lo, hi = np.flatnonzero(np.isfinite(nlp.lbg)), np.flatnonzero(np.isfinite(nlp.ubg))
+        s = ca.SX.sym("s")
+        g = pr["g"]
+        g1 = ca.vertcat(g[lo.tolist()] + s, g[hi.tolist()] - s)
+        self._problem = {"x": ca.vertcat(pr["x"], s), "p": pr["p"], "f": s, "g": g1}
+        self._lbg = np.concatenate([nlp.lbg[lo], np.full(hi.size, -np.inf)])
+        self._ubg = np.concatenate([np.full(lo.size, np.inf), nlp.ubg[hi]])
+        self._lbx = np.concatenate([nlp.lbx, [0.0]])
+        self._ubx = np.concatenate([nlp.ubx, [np.inf]])
+        opts = {
+            **_sqp_options(options, staged=False),
+            "qpsol": "qpoases",
+            "qpsol_options": {"printLevel": "none", "sparse": False, "error_on_fail": False},
+            "tol_pr": 1e-9,
+            "tol_du": 1e-9,
+        }
+        opts.pop("convexify_strategy", None)
+        self._opts = opts
+        with jit.quiet_stdout():
+            proto = ca.nlpsol("rnmpct_phase1", "sqpmethod", self._problem, opts)
+        self._derivatives = {
+            "hess_lag": proto.get_function("nlp_hess_l"),
+            "jac_fg": proto.get_function("nlp_jac_fg"),
+        }
+        # the starting s: the guess's largest violation of the finite bounds
+        inp = ca.MX.sym("in", layout.z.size + layout.n + layout.p)
+        self._inp = inp
+        self._z0, self._par = inp[: layout.z.size], inp[layout.z.size :]
+        g0 = ca.Function("g", [pr["x"], pr["p"]], [g])(self._z0, self._par)
+        excess = ca.vertcat(nlp.lbg[lo] - g0[lo.tolist()], g0[hi.tolist()] - nlp.ubg[hi])
+        self._s0 = ca.fmax(0.0, ca.mmax(excess))
+
+    def fresh(self) -> jit.InPlace:
+        """A new solver instance (no memory of earlier solves), wrapped in place."""
+        with jit.quiet_stdout():
+            solver = ca.nlpsol(
+                "rnmpct_phase1", "sqpmethod", self._problem, {**self._opts, **self._derivatives}
+            )
+        sol = solver(
+            x0=ca.vertcat(self._z0, self._s0),
+            p=self._par,
+            lbx=self._lbx,
+            ubx=self._ubx,
+            lbg=self._lbg,
+            ubg=self._ubg,
+        )
+        return jit.InPlace(ca.Function("rnmpct_phase1_step", [self._inp], [sol["x"]]))
+
+
 def wrap_step(
     solver: ca.Function, nlp: Nlp, layout: OcpLayout, check: ca.Function, plant: Plant
 ) -> jit.InPlace:
@@ -229,6 +303,7 @@ def wrap_step(
 
 __all__ = [
     "Derivatives",
+    "Phase1",
     "derivative_functions",
     "make_solver",
     "raw_derivatives",

@@ -130,6 +130,15 @@ class ControllerOptions:
         A cold start (no previous plan) goes to IPOPT directly.
     rescue_max_iter : iteration limit of that IPOPT (a state outside the feasible region
         costs this many iterations per sample until it enters it).
+    phase1_margin : before an IPOPT cold start (no previous plan) in single shooting,
+        solve the phase-1 problem (:func:`rnmpct_cli.control.solver.make_phase1`: the
+        least largest constraint violation s*, warm-started from the previous sample's
+        phase-1 point while the start stays infeasible); when s* exceeds this margin (in
+        the units of the constraints) the step is INFEASIBLE_START without IPOPT, else
+        IPOPT runs exactly as without it. Like IPOPT's own infeasibility detection this is
+        a local test. Four-tank, paper's x0: s* = 0.20, 0.16, …, 0.006 on the 7 infeasible
+        samples and 0 on the first feasible one; 1.5-3.5 ms instead of 13-19 ms of IPOPT.
+        ``None``: off (IPOPT on every cold start).
     convexify : ``convexify_strategy`` of ``sqpmethod``: ``"none"`` (default),
         ``"regularize"``, ``"eigen-clip"`` or ``"eigen-reflect"``.
     compile : compile the derivative functions the solvers evaluate every iteration
@@ -158,6 +167,7 @@ class ControllerOptions:
     shift_warm_start: bool = True
     rescue_with_ipopt: bool = True
     rescue_max_iter: int = 40
+    phase1_margin: float | None = 1e-4
     convexify: str = "none"
     compile: bool = True
 

@@ -31,7 +31,7 @@ from rnmpct_cli.control import (
 )
 from rnmpct_cli.control.types import choose_shooting
 from rnmpct_cli.design.types import Design
-from rnmpct_cli.model.plant import Plant, steady_state
+from rnmpct_cli.model.plant import Plant, build_plant, steady_state
 
 TOL = 1e-6
 
@@ -400,3 +400,30 @@ def test_budget_discards_a_late_point_and_falls_back(case, ctrl) -> None:
     assert ctrl.step(spec.scenario.x0, yt, budget=np.inf).status is SolveStatus.SOLVED
     with pytest.raises(ValueError, match="budget"):
         ctrl.step(spec.scenario.x0, yt, budget=-1.0)
+
+
+def test_phase1_skips_ipopt_only_where_it_fails_anyway(reference) -> None:
+    """The reference design starts infeasible at the spec's x0 (7 samples, IPOPT's
+    Infeasible_Problem_Detected): with the phase-1 test the closed loop is the same bit for
+    bit, the infeasible samples are decided by phase 1, and a second run (its first
+    phase-1 solve remembered) repeats the first."""
+    design = reference
+    plant = build_plant(design.spec)
+    x0, yt = design.spec.scenario.x0, design.spec.scenario.setpoints[0][0]
+    w = np.array([0.005, -0.005])
+    ref = TrackingMPC(design, plant, ControllerOptions(phase1_margin=None))
+    fast = TrackingMPC(design, plant)
+    xa, ra = _closed_loop(ref, plant, x0, np.asarray(yt, float), w, 10)
+    xb, rb = _closed_loop(fast, plant, x0, np.asarray(yt, float), w, 10)
+    infeasible = [r.status is SolveStatus.INFEASIBLE_START for r in ra]
+    assert 0 < sum(infeasible) < 10  # starts infeasible, then enters the feasible region
+    assert [r.status for r in ra] == [r.status for r in rb]
+    assert np.array_equal(np.array(xa), np.array(xb))
+    for a, b, inf in zip(ra, rb, infeasible, strict=True):
+        assert np.array_equal(a.u, b.u)
+        assert ("phase 1" in b.message) is inf and "phase 1" not in a.message
+        assert ("Infeasible_Problem_Detected" in a.message) is inf
+    xc, rc = _closed_loop(fast, plant, x0, np.asarray(yt, float), w, 10)
+    assert np.array_equal(np.array(xb), np.array(xc))
+    assert [r.message for r in rb] == [r.message for r in rc]
+    assert [r.iterations for r in rb] == [r.iterations for r in rc]
