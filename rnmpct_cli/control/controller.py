@@ -473,7 +473,8 @@ class TrackingMPC:
             fun = self._p1_fun
             fun.ins[0][:] = inp
             try:
-                fun()
+                with quiet_stdout():  # qpOASES prints its banner on an instance's first QP
+                    fun()
             except RuntimeError:  # an evaluation error: no verdict, IPOPT decides
                 return False, 0, time.perf_counter() - t0, ""
             st = fun.stats()

@@ -55,15 +55,16 @@ def choose_shooting(N: int, m: int, p: int, closed_form: bool, staged_available:
     """The formulation of P_Np chosen by a work estimate (deterministic: never by a timing).
 
     Single shooting eliminates the states: its Hessian of the Lagrangian is dense, with
-    ``(N m + p)²`` entries, and its derivative code grows as N² (four-tank: 22k
-    instructions at N_p = 4, 234k at 16, 860k at 32, 3.3M at 64; compiling 860k takes
-    200 s) and the dense QP (qpOASES) as N³. The staged formulation is linear in N (9k, 37k
-    … 151k instructions; HPIPM's Riccati recursion is linear in N) but its interior-point
-    QP costs more per SQP iteration. Measured on the four-tank
-    (``benchmarks/bench_controller.py``, compiled derivatives, median step): N_p = 4
-    single 0.26 ms vs staged 0.44 ms, N_p = 16 0.60 vs 1.29 ms, N_p = 32 staged 1.4 ms
-    vs single 11.5 ms (not compiled). Hence single shooting while
-    ``(N m + p)² ≤ DENSE_HESSIAN_LIMIT`` (N_p ≤ 19 on the four-tank), staged beyond.
+    ``(N m + p)²`` entries, its derivative code grows as N² (four-tank, Hessian and
+    Jacobian: 22k instructions at N_p = 4, 234k at 16, 860k at 32, 3.3M at 64; compiling
+    860k takes 200 s) and the dense QP (qpOASES) as N³. The staged formulation is linear
+    in N (14k, 56k, 112k, 224k instructions; HPIPM's Riccati recursion is linear in N) but
+    its interior-point QP costs more per SQP iteration. Measured on the four-tank
+    (``benchmarks/bench_controller.py``, median step, load average 6-8, derivatives
+    compiled unless said): single vs staged N_p = 4 0.33 vs 0.50 ms, 8 0.46 vs 0.85 ms,
+    16 0.70 vs 1.36 ms, 32 21.0 (not compiled) vs 5.6 ms, 64 108 (not compiled) vs 24 ms.
+    Hence single shooting while ``(N m + p)² ≤ DENSE_HESSIAN_LIMIT`` (N_p ≤ 19 on the
+    four-tank), staged beyond.
 
     Parameters
     ----------
@@ -106,9 +107,9 @@ class ControllerOptions:
         extra variables of multiple shooting make the dense QP of qpOASES, the larger part
         of a step once the derivatives are compiled, slower at every N_p
         (``benchmarks/bench_controller.py``, median step: N_p = 4 0.24 vs 0.17 ms,
-        N_p = 16 3.5 vs 1.1 ms). Cold starts go to IPOPT, and single shooting lost none of
-        them: on 1160 cold starts (random states in X, two designs) both formulations
-        solved exactly the same ones.
+        N_p = 16 3.5 vs 1.1 ms); the staged form avoids that with HPIPM. Cold starts go
+        to IPOPT, and single shooting lost none of them: on 1160 cold starts (random
+        states in X, two designs) both formulations solved exactly the same ones.
     staged_qpsol : QP solver of ``sqpmethod`` in the staged formulation (``"hpipm"``, the
         Riccati-based interior point QP solver of the OCP structure).
     staged_qpsol_options : extra options of that QP solver.
