@@ -38,6 +38,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -241,9 +242,13 @@ class BackgroundCompile:
 
     The C source is generated in the calling process; a library already in the cache is
     loaded at once (state READY or FAILED on return). Otherwise the compiler starts as a
-    detached child process (``sh``: compile into a private folder of the cache, rename the
-    library into place atomically, remove the folder) and the caller goes on with the
-    uncompiled functions; :meth:`result` loads the library once the child has finished.
+    detached child process (``sh``: compile into the folder ``.build-KEY`` of the cache,
+    rename the library into place atomically, remove the folder) and the caller goes on
+    with the uncompiled functions; :meth:`result` loads the library once the child has
+    finished. The folder, created atomically, is the lock: a second process (or
+    controller) wanting the same library while it is being built waits for that build
+    instead of starting another (the folder holds the builder's pid: a build whose process
+    is gone counts as failed and its folder is removed, so a later process builds again).
     No thread is involved and no CasADi object is shared. The child outlives its parent
     when that exits first, so the library lands in the cache for the next process. The
     loaded functions reproduce the uncompiled ones bit for bit (checked), so swapping them
@@ -269,11 +274,17 @@ class BackgroundCompile:
                 self._finish()
                 return
             self._lib.parent.mkdir(parents=True, exist_ok=True)
-            tmp = Path(tempfile.mkdtemp(dir=self._lib.parent, prefix=".build-"))
-            c_file = tmp / "rnmpct_jit.c"
+            self._dir = self._lib.parent / f".build-{self._lib.stem}"
+            try:
+                self._dir.mkdir()
+            except FileExistsError:  # built by another process: wait for that one
+                self.state = CompileState.COMPILING
+                self.result()
+                return
+            c_file = self._dir / "rnmpct_jit.c"
             c_file.write_text(source)
-            out = tmp / self._lib.name
-            args = [cc, str(c_file), str(out), str(self._lib), str(tmp), *CFLAGS]
+            out = self._dir / self._lib.name
+            args = [cc, str(c_file), str(out), str(self._lib), str(self._dir), *CFLAGS]
             self._proc = subprocess.Popen(
                 ["sh", "-c", _BUILD_SCRIPT, "sh", *args],
                 stdin=subprocess.DEVNULL,
@@ -281,6 +292,8 @@ class BackgroundCompile:
                 stderr=subprocess.DEVNULL,
                 start_new_session=True,
             )
+            with contextlib.suppress(OSError):  # the build may already be over
+                (self._dir / "pid").write_text(str(self._proc.pid))
         except (OSError, RuntimeError, subprocess.SubprocessError):
             return
         self.state = CompileState.COMPILING
@@ -289,6 +302,30 @@ class BackgroundCompile:
         self._result = _load(self._funs, self._lib)
         self.state = CompileState.READY if self._result is not None else CompileState.FAILED
 
+    def _other_builder_done(self) -> bool:
+        """Another process's build: True once it is over (library there, or no builder)."""
+        if self._lib.exists() or not self._dir.exists():
+            return True
+        try:
+            pid = int((self._dir / "pid").read_text())
+        except (OSError, ValueError):  # pid not written yet, or never (a crashed owner)
+            try:
+                young = time.time() - self._dir.stat().st_mtime < 60.0
+            except OSError:
+                return True
+            if young:
+                return False
+            shutil.rmtree(self._dir, ignore_errors=True)
+            return True
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:  # the builder is gone without a library
+            shutil.rmtree(self._dir, ignore_errors=True)
+            return True
+        except OSError:  # alive (another user's process)
+            return False
+        return False
+
     def result(self, wait: bool = False) -> list[ca.Function] | None:
         """The compiled functions once ready, else None (still compiling, or failed).
 
@@ -296,13 +333,21 @@ class BackgroundCompile:
         ----------
         wait : block until the compiler has finished.
         """
-        if self.state is CompileState.COMPILING and self._proc is not None:
+        if self.state is not CompileState.COMPILING:
+            return self._result
+        if self._proc is not None:
             code = self._proc.wait() if wait else self._proc.poll()
-            if code is not None:
-                if code == 0 and self._lib.exists():
-                    self._finish()
-                else:
-                    self.state = CompileState.FAILED
+            done = code is not None
+        else:
+            done = self._other_builder_done()
+            while wait and not done:
+                time.sleep(0.2)
+                done = self._other_builder_done()
+        if done:
+            if self._lib.exists():
+                self._finish()
+            else:
+                self.state = CompileState.FAILED
         return self._result
 
 

@@ -10,6 +10,7 @@ including functions with structurally sparse outputs (called the ordinary way).
 from __future__ import annotations
 
 import shutil
+import subprocess
 from pathlib import Path
 
 import casadi as ca
@@ -79,6 +80,9 @@ def test_background_compile_serves_once_ready_and_is_cached(
     funs = _functions()
     job = jit.BackgroundCompile(funs)
     assert job.state is jit.CompileState.COMPILING  # nothing in this cache yet
+    second = jit.BackgroundCompile(_functions())  # the same library: waits for that build
+    assert second.state is jit.CompileState.COMPILING and second._proc is None
+    assert second.result(wait=True) is not None and second.state is jit.CompileState.READY
     fast = job.result(wait=True)
     assert job.state is jit.CompileState.READY and fast is not None
     rng = np.random.default_rng(2)
@@ -139,3 +143,26 @@ def test_compiler_lookup_prefers_cc_variable(monkeypatch: pytest.MonkeyPatch) ->
     found = jit._compiler()
     assert found != "no-such-compiler-rnmpct"
     assert found is None or shutil.which(found)
+
+
+@needs_cc
+def test_background_compile_of_a_vanished_builder_fails_and_unlocks(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A build folder whose builder process is gone (killed) is no lock: the waiter fails
+    and removes it, and the next compile builds."""
+    monkeypatch.setenv("RNMPCT_CACHE_DIR", str(tmp_path / "cache"))
+    job = jit.BackgroundCompile(_functions())
+    assert job.result(wait=True) is not None
+    lib = next((tmp_path / "cache").glob("rnmpct_*.so"))
+    lib.unlink()
+    stale = lib.parent / f".build-{lib.stem}"
+    stale.mkdir()
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    (stale / "pid").write_text(str(dead.pid))  # a pid that no longer runs
+    waiter = jit.BackgroundCompile(_functions())
+    assert waiter.result(wait=True) is None and waiter.state is jit.CompileState.FAILED
+    assert not stale.exists()
+    again = jit.BackgroundCompile(_functions())
+    assert again.result(wait=True) is not None and lib.exists()
