@@ -108,9 +108,20 @@ class TrackingMPC:
         Step indices (0-based, counted since construction or :meth:`reset`) at which the
         solve is skipped and treated as failed, to test the fallback.
 
+    Raises
+    ------
+    ValueError
+        Unknown options, or ``shooting="staged"`` for a plant without a closed form of
+        g_x, g_u.
+
     Notes
     -----
-    The NLP is built once in the constructor; :meth:`step` only evaluates it. The
+    The NLP is built once in the constructor; :meth:`step` only evaluates it. With the
+    default ``shooting="rule"`` the formulation (single shooting + qpOASES, or the staged
+    multiple shooting + HPIPM) is chosen by
+    :func:`~rnmpct_cli.control.types.choose_shooting` from N_p, m and p; the attribute
+    ``shooting`` holds the choice. The derivative functions are compiled in the background
+    when they are not in the cache yet (``compile_state``, ``wait_compiled``). The
     controller is stateful (warm starts, the previous plan, the step counter): call
     :meth:`reset` before a new closed-loop run. Not thread-safe, and not even two
     instances in two threads of one process: CasADi's symbolic layer and IPOPT's MUMPS
