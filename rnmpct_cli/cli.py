@@ -550,7 +550,7 @@ def simulate(
     workers: Annotated[
         int,
         typer.Option(
-            help="Local worker processes (0 = by the sweep's size: 1 per 20,000 samples, "
+            help="Local worker processes (0 = by the sweep's size: 1 per 100,000 samples, "
             "at most the cores)."
         ),
     ] = 0,

@@ -96,19 +96,20 @@ def _chunks(
 
 #: Samples (runs × steps) per local worker process below which one more worker does not pay
 #: (:func:`default_workers`).
-SAMPLES_PER_WORKER = 20_000
+SAMPLES_PER_WORKER = 100_000
 
 
 def default_workers(runs: int, steps: int, cores: int) -> int:
     """The number of local worker processes of a sweep when none is asked for.
 
     A worker process costs about 1 s of CPU before its first sample (interpreter, CasADi,
-    the controller), a four-tank sample about 0.2-0.6 ms, so a second worker pays from a
-    few thousand samples on an idle machine; on this 2-core machine shared with other jobs
-    (load 8) two workers ran the 100 × 400 ``--w-grid`` sweep in 108 s against 121 s for
-    one. Rule (deterministic, never timed), with a margin of about 5 over the idle
-    break-even for a loaded machine: one worker per ``SAMPLES_PER_WORKER`` samples, at
-    least 1, at most ``cores`` and ``runs``.
+    the controller; measured 1.0 s), a four-tank sample 0.2-0.5 ms, and a second worker
+    helps only when a core is free. Measured on this 2-core machine shared with other jobs
+    (load average 10-11), the 100 × 400 ``--w-grid`` sweep (40,000 samples): one worker
+    60.5 s wall (19.7 s CPU), two workers 80.7 s (23.2 s CPU). Rule (deterministic, never
+    timed): one worker per ``SAMPLES_PER_WORKER`` samples (at 100,000, about 30 s of CPU,
+    the start of a worker is a few per cent of its work), at least 1, at most ``cores``
+    and ``runs``; ``--workers N`` overrides it.
 
     Parameters
     ----------

@@ -85,9 +85,9 @@ def test_default_workers_grows_with_the_samples_only() -> None:
     """One worker until a sweep has SAMPLES_PER_WORKER samples per extra worker; never more
     than the cores or the runs, never 0."""
     assert default_workers(1, 400, 8) == 1
-    assert default_workers(49, 400, 2) == 1  # 19,600 samples: one worker
-    assert default_workers(100, 400, 2) == 2  # --w-grid: 40,000 samples
-    assert default_workers(100, 400, 1) == 1
+    assert default_workers(100, 400, 2) == 1  # --w-grid: 40,000 samples, one worker
+    assert default_workers(500, 400, 2) == 2  # 200,000 samples
+    assert default_workers(500, 400, 1) == 1
     assert default_workers(3, 10**6, 8) == 3
     assert default_workers(1000, 400, 64) == 400_000 // SAMPLES_PER_WORKER
     assert default_workers(0, 0, 2) == 1
