@@ -406,7 +406,8 @@ def run_opcua(
     command_line : str
         The command (a root attribute of the log).
     controller : TrackingMPC, optional
-        A controller to reuse (:meth:`~TrackingMPC.reset` first).
+        A controller to reuse (:meth:`~TrackingMPC.wait_compiled` first: the compiled
+        derivative functions, then a reset).
     notify : callable, optional
         Called with a one-line message on every connection event.
 
@@ -427,7 +428,7 @@ def run_opcua(
     spec = design.spec
     node_map = node_map if node_map is not None else default_node_map(spec)
     ctrl = controller if controller is not None else TrackingMPC(design)
-    ctrl.reset()
+    ctrl.wait_compiled()  # a plant gets the compiled solver from its first sample (resets)
     period = spec.dynamics.Ts / time_scale
     log = SampleLog(
         output, spec, artifact_sha256, command_line,
