@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import casadi as ca
 import numpy as np
 import pytest
 from conftest import paper_design
@@ -90,3 +91,35 @@ def test_pack_places_a_plan(case) -> None:
     single = OcpLayout.build(n, m, p, N, 4, multiple=False, closed_form=True)
     zs = single.pack(v, xh, np.array([7.0, 8.0]), np.full(n, 3.0), np.full(m, 4.0))
     assert zs.size == N * m + p and zs[-p:].tolist() == [7, 8]
+
+
+def test_staged_layout_and_order_give_the_ocp_structure(case) -> None:
+    """The staged formulation: y_s copied to every stage, and an order of variables and
+    constraints in which each gap row couples stage j to stage j+1 only (HPIPM's form)."""
+    design, plant = case
+    data = OcpData.from_design(design)
+    n, m, p, N, k = plant.n, plant.m, plant.p, data.N, data.A.shape[0]
+    lay = OcpLayout.build(n, m, p, N, k, multiple=False, closed_form=True, staged=True)
+    assert lay.multiple and lay.staged
+    assert lay.z.size == N * (m + n + p) + p and lay.g.size == N * (n + m + p) + 1 + k
+    nlp = build_nlp(data, plant, lay)
+    assert nlp.problem["x"].numel() == lay.z.size and nlp.problem["g"].numel() == lay.g.size
+    assert np.array_equal(np.sort(nlp.order_z), np.arange(lay.z.size))
+    assert np.array_equal(np.sort(nlp.order_g), np.arange(lay.g.size))
+    assert not nlp.lbg[lay.g["copies"]].any() and not nlp.ubg[lay.g["copies"]].any()
+    # stage of every variable in solver order: y_s,0 and v_0 stage 0, then (x̂_j, y_s,j), v_j
+    var_stage = np.concatenate(
+        [np.zeros(p + m, int), np.repeat(np.arange(1, N), n + p + m), np.full(n + p, N)]
+    )
+    jac = ca.jacobian(
+        nlp.problem["g"][nlp.order_g.tolist()], nlp.problem["x"][nlp.order_z.tolist()]
+    )
+    rows, cols = jac.sparsity().get_triplet()
+    per_row: dict[int, set[int]] = {}
+    for r, c in zip(rows, cols, strict=True):
+        per_row.setdefault(r, set()).add(int(var_stage[c]))
+    stages = [sorted(per_row[r]) for r in sorted(per_row)]
+    assert all(s[-1] - s[0] <= 1 for s in stages)  # no row reaches beyond the next stage
+    # the copies are y_s: packing a plan repeats y_s into every copy
+    z = lay.pack(np.zeros((N, m)), np.zeros((N, n)), np.array([0.6, 0.7]), np.zeros(n), np.zeros(m))
+    assert np.array_equal(z[lay.z["y_s_copies"]].reshape(N, p), np.tile([0.6, 0.7], (N, 1)))
