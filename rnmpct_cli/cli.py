@@ -647,7 +647,13 @@ def simulate(
     ] = None,
     steps: Annotated[int | None, typer.Option(help="Total samples (scales the schedule).")] = None,
     x0: Annotated[str | None, typer.Option(help="Initial state 'x1,...' (default: spec).")] = None,
-    workers: Annotated[int, typer.Option(help="Local worker processes (0 = all cores).")] = 0,
+    workers: Annotated[
+        int,
+        typer.Option(
+            help="Local worker processes (0 = by the sweep's size: 1 per 100,000 samples, "
+            "at most the cores)."
+        ),
+    ] = 0,
     scheduler: Annotated[
         str | None,
         typer.Option(help="dask.distributed scheduler address: run the sweep on that cluster."),
@@ -669,6 +675,7 @@ def simulate(
     from .limits import check_count, simulate_memory
     from .sim import (
         Results,
+        default_workers,
         expand_schedule,
         scenario_set,
         start_outside_box,
@@ -715,7 +722,10 @@ def simulate(
         sweeps = (10**s.r if w_grid else 0) + w_random + w_vertices
         n_runs = check_count("simulate runs", sweeps + (1 if w is not None or not sweeps else 0))
         check_count("simulate samples", n_runs * n_steps)
-        n_workers = min(workers if workers > 0 else (os.cpu_count() or 1), n_runs)
+        if workers > 0:
+            n_workers = min(workers, n_runs)
+        else:
+            n_workers = default_workers(n_runs, n_steps, os.cpu_count() or 1)
         _check_memory(simulate_memory(s, n_runs, n_steps, n_workers), max_memory)
         y_t = expand_schedule(sched, s.p)
         wv = _floats(w, "--w", s.r) if w is not None else None

@@ -15,8 +15,10 @@ Fallback (Lemma 1, :mod:`.fallback`): when the solve fails or is rejected, the c
 applies the shifted previous plan ``(v_1, …, v_{N_p−1}, u_s(y_s))`` with the SAME ``y_s``,
 its prediction recomputed from the measured ``x``. With no previous plan (the first sample
 after construction or :meth:`TrackingMPC.reset`) a failed cold start is retried once with
-IPOPT; if that fails too the status is :attr:`SolveStatus.INFEASIBLE_START` and the safe
-action is ``u = clip_U(u_s(y_s*))``, the steady input of the best admissible output
+IPOPT (in single shooting, first a phase-1 problem: when the least largest constraint
+violation it finds exceeds ``options.phase1_margin`` IPOPT is not run); if that fails too
+the status is :attr:`SolveStatus.INFEASIBLE_START` and the safe action is
+``u = clip_U(u_s(y_s*))``, the steady input of the best admissible output
 ``y_s* = argmin_{y ∈ Y_t} ‖y − y_t‖²_T``. :meth:`TrackingMPC.step` never raises on a
 solver problem or a bad measurement (wrong length, not numeric, not finite: status
 INVALID_INPUT) and never returns NaN. Given a time ``budget`` it discards a point found
@@ -37,12 +39,12 @@ from ..design.types import Design, require
 from ..model.plant import Plant, build_plant, steady_state
 from .check import PlanChecker, build_check
 from .fallback import Plan, shifted_corrections
-from .jit import InPlace, quiet_stdout
+from .jit import BackgroundCompile, CompileState, InPlace, quiet_stdout
 from .layout import OcpLayout, shift_stages
 from .ocp import OcpData, build_nlp
 from .projection import project_to_polytope
-from .solver import derivative_functions, make_solver, wrap_step
-from .types import ControllerOptions, SolveStatus, StepResult
+from .solver import Phase1, derivative_functions, make_solver, raw_derivatives, wrap_step
+from .types import ControllerOptions, SolveStatus, StepResult, choose_shooting
 
 #: IPOPT cold starts remembered by :meth:`TrackingMPC._call` (the oldest is dropped).
 _MEMO_SIZE = 16
@@ -106,9 +108,20 @@ class TrackingMPC:
         Step indices (0-based, counted since construction or :meth:`reset`) at which the
         solve is skipped and treated as failed, to test the fallback.
 
+    Raises
+    ------
+    ValueError
+        Unknown options, or ``shooting="staged"`` for a plant without a closed form of
+        g_x, g_u.
+
     Notes
     -----
-    The NLP is built once in the constructor; :meth:`step` only evaluates it. The
+    The NLP is built once in the constructor; :meth:`step` only evaluates it. With the
+    default ``shooting="rule"`` the formulation (single shooting + qpOASES, or the staged
+    multiple shooting + HPIPM) is chosen by
+    :func:`~rnmpct_cli.control.types.choose_shooting` from N_p, m and p; the attribute
+    ``shooting`` holds the choice. The derivative functions are compiled in the background
+    when they are not in the cache yet (``compile_state``, ``wait_compiled``). The
     controller is stateful (warm starts, the previous plan, the step counter): call
     :meth:`reset` before a new closed-loop run. Not thread-safe, and not even two
     instances in two threads of one process: CasADi's symbolic layer and IPOPT's MUMPS
@@ -134,10 +147,19 @@ class TrackingMPC:
         self.n, self.m, self.p = spec.n, spec.m, spec.p
         self.data = OcpData.from_design(design)
         self.N = self.data.N
+        closed_form = self.plant.closed_form is not None
+        self.shooting = self.options.shooting
+        """The formulation in use: ``"single"``, ``"multiple"`` or ``"staged"``."""
+        if self.shooting == "rule":
+            self.shooting = choose_shooting(
+                self.N, self.m, self.p, closed_form, ca.has_conic(self.options.staged_qpsol)
+            )
+        if self.shooting == "staged" and not closed_form:
+            raise ValueError("shooting='staged' needs a closed form of g_x, g_u in the spec")
         self.layout = OcpLayout.build(
             self.n, self.m, self.p, self.N, self.data.A.shape[0],
-            multiple=self.options.shooting == "multiple",
-            closed_form=self.plant.closed_form is not None,
+            multiple=self.shooting == "multiple", closed_form=closed_form,
+            staged=self.shooting == "staged",
         )  # fmt: skip
         self.fail_at = {int(k) for k in fail_at}
         self.timing = _Timing()
@@ -145,11 +167,17 @@ class TrackingMPC:
         self._memo: dict[bytes, tuple[np.ndarray, bool, int, str]] = {}
         self._checker = PlanChecker(build_check(self.data, self.plant), self.N, self.n)
         self.nlp = build_nlp(self.data, self.plant, self.layout)
-        self._derivatives, self.compiled = derivative_functions(self.nlp, self.layout, self.options)
-        """``compiled``: True when the solvers evaluate compiled derivative functions."""
+        hess, jac = raw_derivatives(self.nlp, self.options)
+        self._compile = BackgroundCompile([hess, jac]) if self.options.compile else None
+        fast = self._compile.result() if self._compile is not None else None
+        self._derivatives = derivative_functions(*(fast or (hess, jac)), self.layout)
+        self.compiled = fast is not None
+        """True when the solvers evaluate compiled derivative functions."""
         self.solver: ca.Function
         self._fun: InPlace
         self._fun_ipopt: InPlace | None = None
+        self._p1_memo: dict[bytes, tuple[np.ndarray, int]] = {}
+        self._p1: Phase1 | None = None  # the phase-1 problem, built on first use
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -163,9 +191,42 @@ class TrackingMPC:
         self._called.discard(fun.name())
         return fun
 
+    @property
+    def compile_state(self) -> CompileState | None:
+        """The state of the compilation of the derivative functions (None: ``compile`` off).
+
+        The library is compiled by a background process when it is not in the cache yet
+        (:class:`~rnmpct_cli.control.jit.BackgroundCompile`, any size); until it is READY
+        the solvers evaluate the uncompiled functions, which give the same values bit for
+        bit, only slower. It is swapped in by the first :meth:`reset` after it is ready (a
+        run never changes solver instance on the way), or by :meth:`wait_compiled`.
+        """
+        return self._compile.state if self._compile is not None else None
+
+    def _swap_compiled(self, wait: bool = False) -> bool:
+        """Take the compiled derivative functions if they are ready; True when swapped."""
+        if self.compiled or self._compile is None:
+            return False
+        fast = self._compile.result(wait=wait)
+        if fast is None:
+            return False
+        self._derivatives = derivative_functions(*fast, self.layout)
+        self.compiled = True
+        self._fun_ipopt = None  # rebuilt on first use, from the compiled functions
+        self._memo.clear()
+        return True
+
+    def wait_compiled(self) -> bool:
+        """Block until the background compilation has finished, swap the compiled
+        functions in and :meth:`reset`; returns :attr:`compiled`."""
+        self._swap_compiled(wait=True)
+        self.reset()
+        return self.compiled
+
     def reset(self) -> None:
         """Start a new run: clear warm starts, the previous plan, injected failures and the
-        step counter, and give the solver fresh memory.
+        step counter, and give the solver fresh memory (from the compiled derivative
+        functions once their background compilation is ready, :attr:`compile_state`).
 
         qpOASES hot-starts every QP from the previous QP's working set, also across calls,
         so its round-off depends on everything solved before. A fresh ``sqpmethod``
@@ -173,11 +234,14 @@ class TrackingMPC:
         ms) makes every run a function of its own data only: bit-for-bit reproducible
         whichever worker runs it and after what.
         """
-        if self.options.solver == "sqpmethod" or not hasattr(self, "solver"):
+        swapped = self._swap_compiled()
+        if self.options.solver == "sqpmethod" or not hasattr(self, "solver") or swapped:
             self._fun = self._new_solver(self.options.solver)
             if self.options.solver == "ipopt":
                 self._fun_ipopt = self._fun
                 self._memo.clear()
+        self._p1_z: np.ndarray | None = None  # the last phase-1 point of this run
+        self._p1_fun: InPlace | None = None  # this run's phase-1 solver (fresh memory)
         self._plan: Plan | None = None
         self._z: np.ndarray | None = None
         self._lam_x: np.ndarray | None = None
@@ -363,7 +427,12 @@ class TrackingMPC:
         guess = self._guess(x)
         rescue = self.options.rescue_with_ipopt and self.options.solver != "ipopt"
         if self._plan is None and rescue:
+            infeasible, p_it, p_dt, p_msg = self._phase1(guess[0], x, y_t)
+            if infeasible:
+                reason = SolveStatus.FALLBACK_SOLVER_FAILED
+                return _failed_solve(p_dt, p_msg), reason, p_it, p_dt, p_msg
             sol = self._call(self._ipopt(), guess, x, y_t)
+            sol = sol._replace(seconds=sol.seconds + p_dt, iterations=sol.iterations + p_it)
             rescue = False
         else:
             sol = self._call(self._fun, guess, x, y_t)
@@ -387,6 +456,60 @@ class TrackingMPC:
             if sol2.ok:
                 sol = sol2
         return sol, reason, iters, dt, msg
+
+    def _phase1(
+        self, z0: np.ndarray, x: np.ndarray, y_t: np.ndarray
+    ) -> tuple[bool, int, float, str]:
+        """The phase-1 test of a cold start (``options.phase1_margin``): ``(infeasible,
+        iterations, seconds, message)``. Warm-started from this run's previous phase-1
+        point. The first call of a run (the same for every run of a sweep) is solved by a
+        fresh instance and remembered by its input, as IPOPT's cold starts are; the second
+        call gets a fresh instance whether the first was remembered or not, so every run's
+        phase-1 solves depend on that run only."""
+        margin = self.options.phase1_margin
+        if margin is None or self.layout.multiple:
+            return False, 0, 0.0, ""
+        start = z0 if self._p1_z is None else self._p1_z
+        t0 = time.perf_counter()
+        inp = np.concatenate([start, x, y_t])
+        key = inp.tobytes() if self._p1_z is None else None
+        if key is not None and key in self._p1_memo:
+            out, iters = self._p1_memo[key]
+            out = out.copy()
+        else:
+            if self._p1 is None:
+                self._p1 = Phase1(self.nlp, self.layout, self.options)
+            if self._p1_fun is None or key is not None:
+                self._p1_fun = self._p1.fresh()
+            fun = self._p1_fun
+            fun.ins[0][:] = inp
+            try:
+                with quiet_stdout():  # qpOASES prints its banner on an instance's first QP
+                    fun()
+            except RuntimeError:  # an evaluation error: no verdict, IPOPT decides
+                return False, 0, time.perf_counter() - t0, ""
+            st = fun.stats()
+            iters = int(st.get("iter_count", 0))
+            if not st.get("success", False):
+                return False, iters, time.perf_counter() - t0, ""
+            out = fun.outs[0].copy()
+            if key is not None:
+                self._p1_fun = None  # the second call of the run: fresh memory, as after a hit
+                if len(self._p1_memo) >= _MEMO_SIZE:
+                    del self._p1_memo[next(iter(self._p1_memo))]
+                self._p1_memo[key] = (out.copy(), iters)
+        dt = time.perf_counter() - t0
+        s_star = float(out[-1])
+        if not np.isfinite(out).all():
+            return False, iters, dt, ""
+        self._p1_z = out[:-1].copy()
+        if s_star <= margin:
+            return False, iters, dt, ""
+        msg = (
+            f"phase 1: least largest constraint violation {s_star:.3g} > {margin:g} "
+            "(local): no feasible point, IPOPT not run"
+        )
+        return True, iters, dt, msg
 
     # ------------------------------------------------------------------ the step
 

@@ -132,6 +132,35 @@ def _chunks(
     return [idx[i : i + size] for i in range(0, len(idx), size)]
 
 
+#: Samples (runs × steps) per local worker process below which one more worker does not pay
+#: (:func:`default_workers`).
+SAMPLES_PER_WORKER = 100_000
+
+
+def default_workers(runs: int, steps: int, cores: int) -> int:
+    """The number of local worker processes of a sweep when none is asked for.
+
+    A worker process costs about 1 s of CPU before its first sample (interpreter, CasADi,
+    the controller; measured 1.0 s), a four-tank sample 0.2-0.5 ms, and a second worker
+    helps only when a core is free. Measured on this 2-core machine shared with other jobs
+    (load average 10-11), the 100 × 400 ``--w-grid`` sweep (40,000 samples): one worker
+    60.5 s wall (19.7 s CPU), two workers 80.7 s (23.2 s CPU). Rule (deterministic, never
+    timed): one worker per ``SAMPLES_PER_WORKER`` samples (at 100,000, about 30 s of CPU,
+    the start of a worker is a few per cent of its work), at least 1, at most ``cores``
+    and ``runs``; ``--workers N`` overrides it.
+
+    Parameters
+    ----------
+    runs : int
+        Number of runs.
+    steps : int
+        Samples per run.
+    cores : int
+        Cores of the machine.
+    """
+    return max(1, min(cores, runs, (runs * steps) // SAMPLES_PER_WORKER))
+
+
 def run_sweep(
     design_path_or_design: str | os.PathLike[str] | Design,
     scenarios: Sequence[Scenario],
@@ -225,4 +254,10 @@ def _run_dask(
             client.close()
 
 
-__all__ = ["design_fingerprint", "run_sweep", "watch_parent"]
+__all__ = [
+    "SAMPLES_PER_WORKER",
+    "default_workers",
+    "design_fingerprint",
+    "run_sweep",
+    "watch_parent",
+]

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import casadi as ca
 import numpy as np
 import pytest
 from conftest import paper_design
@@ -28,8 +29,9 @@ from rnmpct_cli.control import (
     StepResult,
     TrackingMPC,
 )
+from rnmpct_cli.control.types import choose_shooting
 from rnmpct_cli.design.types import Design
-from rnmpct_cli.model.plant import Plant, steady_state
+from rnmpct_cli.model.plant import Plant, build_plant, steady_state
 
 TOL = 1e-6
 
@@ -145,6 +147,42 @@ def test_single_shooting_and_no_closed_form_agree(case, ctrl) -> None:
             assert independent_violation(design, plant, x, res) <= TOL
 
 
+def test_staged_and_single_shooting_closed_loops_agree(case, ctrl) -> None:
+    """The staged formulation (multiple shooting, y_s carried as a state, HPIPM) and the
+    default (single shooting, qpOASES) drive the same closed loop to solver tolerance."""
+    design, plant = case
+    if not ca.has_conic("hpipm"):
+        pytest.skip("no HPIPM in this casadi")
+    staged = TrackingMPC(design, plant, ControllerOptions(shooting="staged"))
+    assert staged.shooting == "staged" and ctrl.shooting == "single"
+    w = np.array([0.005, -0.005])
+    for yt in TARGETS[:2]:
+        xa, ra = _closed_loop(ctrl, plant, design.spec.scenario.x0, yt, w, 25)
+        xb, rb = _closed_loop(staged, plant, design.spec.scenario.x0, yt, w, 25)
+        assert [r.status for r in ra] == [r.status for r in rb]
+        assert np.abs(np.array(xa) - np.array(xb)).max() <= 1e-6
+        for a, b in zip(ra, rb, strict=True):  # inputs (pump flows ~ 2): 1e-6 relative
+            assert np.abs(a.u - b.u).max() <= 1e-6 * max(1.0, np.abs(a.u).max())
+        assert all(
+            independent_violation(design, plant, x, r) <= TOL
+            for x, r in zip(xb[:-1], rb, strict=True)
+        )
+
+
+def test_rule_chooses_the_formulation_by_size(case) -> None:
+    """Single shooting while its dense Hessian is small, staged beyond; staged needs a
+    closed form and HPIPM."""
+    assert choose_shooting(4, 2, 2, True, True) == "single"
+    assert choose_shooting(19, 2, 2, True, True) == "single"  # (19·2 + 2)² = 1600
+    assert choose_shooting(20, 2, 2, True, True) == "staged"
+    assert choose_shooting(64, 2, 2, False, True) == "single"
+    assert choose_shooting(64, 2, 2, True, False) == "single"
+    design, plant = case
+    no_cf = dataclasses.replace(plant, closed_form=None)
+    with pytest.raises(ValueError, match="closed form"):
+        TrackingMPC(design, no_cf, ControllerOptions(shooting="staged"))
+
+
 def _closed_loop(
     ctrl: TrackingMPC, plant: Plant, x0: np.ndarray, yt: np.ndarray, w: np.ndarray, steps: int
 ) -> tuple[list[np.ndarray], list[StepResult]]:
@@ -255,7 +293,7 @@ def test_options_are_validated(case) -> None:
         TrackingMPC(design, plant, ControllerOptions(shooting="collocation"))
     with pytest.raises(ValueError, match="shooting"):  # "auto" was another name of "single"
         ControllerOptions(shooting="auto").validate()
-    assert ControllerOptions().shooting == "single"
+    assert ControllerOptions().shooting == "rule"
 
 
 def test_compiled_derivatives_change_no_bit_of_the_closed_loop(case) -> None:
@@ -264,8 +302,8 @@ def test_compiled_derivatives_change_no_bit_of_the_closed_loop(case) -> None:
     design, plant = case
     fast = TrackingMPC(design, plant)
     slow = TrackingMPC(design, plant, ControllerOptions(compile=False))
-    assert not slow.compiled
-    if not fast.compiled:
+    assert not slow.compiled and slow.compile_state is None
+    if not fast.wait_compiled():
         pytest.skip("no C compiler: nothing compiled")
     w = np.array([0.005, -0.005])
     for yt in TARGETS[:2]:
@@ -362,3 +400,30 @@ def test_budget_discards_a_late_point_and_falls_back(case, ctrl) -> None:
     assert ctrl.step(spec.scenario.x0, yt, budget=np.inf).status is SolveStatus.SOLVED
     with pytest.raises(ValueError, match="budget"):
         ctrl.step(spec.scenario.x0, yt, budget=-1.0)
+
+
+def test_phase1_skips_ipopt_only_where_it_fails_anyway(reference) -> None:
+    """The reference design starts infeasible at the spec's x0 (7 samples, IPOPT's
+    Infeasible_Problem_Detected): with the phase-1 test the closed loop is the same bit for
+    bit, the infeasible samples are decided by phase 1, and a second run (its first
+    phase-1 solve remembered) repeats the first."""
+    design = reference
+    plant = build_plant(design.spec)
+    x0, yt = design.spec.scenario.x0, design.spec.scenario.setpoints[0][0]
+    w = np.array([0.005, -0.005])
+    ref = TrackingMPC(design, plant, ControllerOptions(phase1_margin=None))
+    fast = TrackingMPC(design, plant)
+    xa, ra = _closed_loop(ref, plant, x0, np.asarray(yt, float), w, 10)
+    xb, rb = _closed_loop(fast, plant, x0, np.asarray(yt, float), w, 10)
+    infeasible = [r.status is SolveStatus.INFEASIBLE_START for r in ra]
+    assert 0 < sum(infeasible) < 10  # starts infeasible, then enters the feasible region
+    assert [r.status for r in ra] == [r.status for r in rb]
+    assert np.array_equal(np.array(xa), np.array(xb))
+    for a, b, inf in zip(ra, rb, infeasible, strict=True):
+        assert np.array_equal(a.u, b.u)
+        assert ("phase 1" in b.message) is inf and "phase 1" not in a.message
+        assert ("Infeasible_Problem_Detected" in a.message) is inf
+    xc, rc = _closed_loop(fast, plant, x0, np.asarray(yt, float), w, 10)
+    assert np.array_equal(np.array(xb), np.array(xc))
+    assert [r.message for r in rb] == [r.message for r in rc]
+    assert [r.iterations for r in rb] == [r.iterations for r in rc]
