@@ -99,6 +99,45 @@ def zeta_threshold(spec: PlantSpec, A: np.ndarray, B: np.ndarray, tol: float = 0
     return float(hi)
 
 
+def lqr_contraction(spec: PlantSpec, A: np.ndarray, B: np.ndarray) -> float:
+    """A reference for ζ: the contraction of the spec's discrete LQR gain over the
+    linearisations, ``max_j λ_max(P^{-½} A_K,jᵀ P A_K,j P^{-½})``.
+
+    K and P solve the Riccati equation of ``(Q, R)`` at the linearisation nearest the mean
+    of ``(A_j, B_j)``; ζ below this value needs a faster closed loop than LQR's (not a
+    proof that none exists: a reference to read the threshold against).
+
+    Parameters
+    ----------
+    spec : PlantSpec
+        Gives Q and R.
+    A : (N, n, n) array
+        Linearisations ``f_x``.
+    B : (N, n, m) array
+        Linearisations ``f_u``.
+
+    Returns
+    -------
+    float
+        The contraction, ``nan`` when the Riccati equation has no stabilising solution.
+    """
+    from scipy.linalg import solve_discrete_are
+
+    Z = np.concatenate([A.reshape(len(A), -1), B.reshape(len(B), -1)], axis=1)
+    j = int(np.argmin(np.linalg.norm(Z - Z.mean(axis=0), axis=1)))
+    try:
+        P = solve_discrete_are(A[j], B[j], spec.Q, spec.R)
+    except (np.linalg.LinAlgError, ValueError):
+        return float("nan")
+    K = -np.linalg.solve(spec.R + B[j].T @ P @ B[j], B[j].T @ P @ A[j])
+    e, V = np.linalg.eigh(0.5 * (P + P.T))
+    if e.min() <= 0:
+        return float("nan")
+    Ph, Pi = (V * np.sqrt(e)) @ V.T, (V / np.sqrt(e)) @ V.T
+    M = Ph @ (A + B @ K) @ Pi
+    return float(np.linalg.norm(M, 2, axis=(1, 2)).max() ** 2)
+
+
 def lmi_zeta_threshold(spec: PlantSpec, plant: Plant) -> float:
     """:func:`zeta_threshold` over the LMI grid (``design.terminal.lmi_grid`` per axis) of
     the candidate region of ``spec``; ``nan`` when no steady state of it lies in X x U."""
@@ -143,7 +182,7 @@ def diagnose(design: Design, plant: Plant, shrink: float | None = None) -> Diagn
             ),
         )
     zmin = zeta_threshold(spec, A, B) if t.K is None else nan
-    advice = _zeta_advice(zmin) if t.K is None else []
+    advice = _zeta_advice(zmin, lqr_contraction(spec, A, B), t.lmi_slack) if t.K is None else []
     binding = np.zeros((0, spec.p))
     logdet_full = logdet_shrunk = zeta_eff = rho_low = nan
     if design.gain is not None:
@@ -161,11 +200,19 @@ def diagnose(design: Design, plant: Plant, shrink: float | None = None) -> Diagn
     )
 
 
-def _zeta_advice(zmin: float) -> list[str]:
+def _zeta_advice(zmin: float, lqr: float, slack: float) -> list[str]:
     if np.isnan(zmin):
+        asked = 0.999 * (1 - slack / 5)
+        why = ""
+        if np.isfinite(lqr) and lqr > asked:
+            why = (
+                f" (the LMIs ask a contraction zeta (1 - lmi_slack/5) <= {asked:.4g} per sample; "
+                f"the LQR gain of Q, R contracts by {lqr:.4g}: a slow closed loop per sample, "
+                "often a short Ts: lower design.terminal.lmi_slack or lengthen dynamics.Ts)"
+            )
         return [
-            "the terminal LMIs are infeasible for every zeta < 1 over this region: "
-            "shrink design.setpoints.region or reduce the nonlinearity it covers"
+            "the terminal LMIs are infeasible for every zeta < 1 over this region"
+            f"{why}: shrink design.setpoints.region or reduce the nonlinearity it covers"
         ]
     return [
         f"the terminal LMIs are feasible for zeta >= {zmin:.3f} "

@@ -63,3 +63,23 @@ def test_lmi_zeta_threshold_is_that_of_the_region_lmi_grid(spec, plant) -> None:
     sp, t = spec.design.setpoints, spec.design.terminal
     _, A, B = region_linearisations(plant, sp.region_min, sp.region_max, t.lmi_grid)
     assert lmi_zeta_threshold(spec, plant) == zeta_threshold(spec, A, B)
+
+
+def test_lqr_contraction_of_a_scalar_plant_is_the_closed_loop_pole_squared() -> None:
+    """x+ = a x + b u: the Riccati equation is a quadratic in p, the contraction (a + b k)²."""
+    from types import SimpleNamespace
+
+    from rnmpct_cli.design.diagnostics import _zeta_advice, lqr_contraction
+
+    a, b, q, r = 1.1, 0.5, 2.0, 0.3
+    # p = q + a² p r / (r + b² p)  <=>  b² p² + (r − a² r − q b²) p − q r = 0
+    c1 = r - a * a * r - q * b * b
+    p = (-c1 + np.sqrt(c1 * c1 + 4 * b * b * q * r)) / (2 * b * b)
+    k = -a * b * p / (r + b * b * p)
+    spec = SimpleNamespace(Q=np.array([[q]]), R=np.array([[r]]))
+    got = lqr_contraction(spec, np.array([[[a]]]), np.array([[[b]]]))
+    assert got == pytest.approx((a + b * k) ** 2, rel=1e-10)
+    # the advice when no zeta < 1 is feasible quotes what the LMIs ask and what LQR reaches
+    text = _zeta_advice(float("nan"), 0.9985, 0.1)[0]
+    assert "<= 0.979" in text and "0.9985" in text and "lmi_slack" in text
+    assert "LQR" not in _zeta_advice(float("nan"), 0.5, 0.1)[0]
