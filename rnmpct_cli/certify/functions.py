@@ -138,20 +138,10 @@ class TerminalFunctions:
         ex = self.ms.expansion(ylo, yhi)
         glo, ghi, jlo, jhi = self.ms.enclose(ylo, yhi, ex)
         nn = n * n
-        # column-major vec: entry (i, j) at j*n + i  ->  reshape (N, n, n) then transpose
-        Mlo = glo[:, :nn].reshape(N, n, n).transpose(0, 2, 1)
-        Mhi = ghi[:, :nn].reshape(N, n, n).transpose(0, 2, 1)
-        Slo = glo[:, nn:].reshape(N, n, n).transpose(0, 2, 1)
-        Shi = ghi[:, nn:].reshape(N, n, n).transpose(0, 2, 1)
-        # S(y) is exactly symmetric: intersect the enclosures of S_ij and S_ji
-        Slo = np.maximum(Slo, Slo.transpose(0, 2, 1))
-        Shi = np.minimum(Shi, Shi.transpose(0, 2, 1))
+        Mlo, Mhi, Slo, Shi = interval_ms(glo, ghi, n)
         dMlo = jlo[:, :nn, :].reshape(N, n, n, p).transpose(0, 2, 1, 3)
         dMhi = jhi[:, :nn, :].reshape(N, n, n, p).transpose(0, 2, 1, 3)
-        Mc, Mr = mid_rad(Mlo, Mhi)
-        Sc, Sr = mid_rad(Slo, Shi)
-        lam = up(up(norm2_up(Mc) + norm2_up(Mr)) ** 2)
-        mu = down(lam_min_dn(Sc) - norm2_up(Sr))
+        lam, mu = weyl_lambda_mu(Mlo, Mhi, Slo, Shi)
         lam2, mu2 = self._corner_bounds(ex)
         d2M = ex.hm[:, :nn].reshape(N, n, n, p, p).transpose(0, 2, 1, 3, 4)
         return YBoxData(
@@ -236,3 +226,31 @@ class YBoxData:
     lam: FloatArray
     mu: FloatArray
     d2M: FloatArray  # (N, n, n, p, p) ≥ |∂²M/∂y_k∂y_l| (inf where M is not C² on the box)
+
+
+def interval_ms(
+    glo: FloatArray, ghi: FloatArray, n: int
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """``[M]``, ``[S]`` (N, n, n) each from enclosures (N, 2n²) of ``[vec M; vec S]``
+    (column-major vec: entry (i, j) at ``j n + i``); ``S`` is exactly symmetric, so the
+    enclosures of ``S_ij`` and ``S_ji`` are intersected."""
+    N, nn = glo.shape[0], n * n
+    Mlo = glo[:, :nn].reshape(N, n, n).transpose(0, 2, 1)
+    Mhi = ghi[:, :nn].reshape(N, n, n).transpose(0, 2, 1)
+    Slo = glo[:, nn:].reshape(N, n, n).transpose(0, 2, 1)
+    Shi = ghi[:, nn:].reshape(N, n, n).transpose(0, 2, 1)
+    Slo = np.maximum(Slo, Slo.transpose(0, 2, 1))
+    Shi = np.minimum(Shi, Shi.transpose(0, 2, 1))
+    return Mlo, Mhi, Slo, Shi
+
+
+def weyl_lambda_mu(
+    Mlo: FloatArray, Mhi: FloatArray, Slo: FloatArray, Shi: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """``λ̄_b = (‖M_c‖₂ + ‖ΔM‖₂)² ≥ max ‖M‖₂²`` and ``μ_b = λ_min(S_c) − ‖ΔS‖₂ ≤ min
+    λ_min(S)`` over interval matrices (N, n, n) (Weyl), outward rounded; (N,) each."""
+    Mc, Mr = mid_rad(Mlo, Mhi)
+    Sc, Sr = mid_rad(Slo, Shi)
+    lam = up(up(norm2_up(Mc) + norm2_up(Mr)) ** 2)
+    mu = down(lam_min_dn(Sc) - norm2_up(Sr))
+    return lam, mu

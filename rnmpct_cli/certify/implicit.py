@@ -31,8 +31,19 @@ import numpy as np
 
 from ..model.plant import Plant, steady_state
 from .forms import MeanValue
+from .functions import interval_ms, weyl_lambda_mu
 from .interval import IntervalEvaluator
-from .rounding import INF, UNIT_ROUNDOFF, BoolArray, FloatArray, cmatmul, down, imatvec, up
+from .rounding import (
+    INF,
+    UNIT_ROUNDOFF,
+    BoolArray,
+    FloatArray,
+    cmatmul,
+    down,
+    imatvec,
+    sqrt_factors,
+    up,
+)
 
 #: ε-inflation steps tried per box before it counts as not enclosed (then it is bisected)
 INFLATION_STEPS = 12
@@ -252,3 +263,71 @@ class ImplicitSteadyState:
             out_hi[sel] = np.minimum(out_hi[sel], khi[good])
         centre_out = np.where(okc[:, None], zc, np.nan)
         return SteadyStateBoxes(out_lo, out_hi, ok, centre_out, norm)
+
+
+@dataclass(frozen=True, eq=False)
+class LambdaMu:
+    """Per y-box bounds (N,) each: ``lam ≥ max ‖M‖₂²``, ``mu ≤ min λ_min(S)``."""
+
+    lam: FloatArray
+    mu: FloatArray
+
+
+class ImplicitMatrices:
+    """``M = P^{1/2} A_K P^{-1/2}`` and ``S = C − MᵀM`` (``C = I − P^{-1/2} Q P^{-1/2}``) of
+    the linearisation at the steady states, enclosed over y-boxes without a closed form:
+    as functions of ``z = (x_s, u_s)`` (natural ∩ mean-value) over the Krawczyk
+    enclosure of the box's steady states; the same interface as the closed-form
+    :class:`~.functions.TerminalFunctions` for :func:`~.linear.certify_linear`.
+
+    Parameters
+    ----------
+    plant : Plant
+        Its steady-state equations (``p = m``).
+    K : numpy.ndarray
+        Shape (m, n): the gain.
+    P : numpy.ndarray
+        Shape (n, n): the terminal weight.
+    Q : numpy.ndarray
+        Shape (n, n): the weight of the decrease.
+    """
+
+    def __init__(self, plant: Plant, K: FloatArray, P: FloatArray, Q: FloatArray) -> None:
+        n = plant.n
+        self.n = n
+        self.plant = plant
+        self.steady = ImplicitSteadyState(plant)
+        H, G = sqrt_factors(np.asarray(P, dtype=float))
+        C = np.eye(n) - G @ np.asarray(Q, dtype=float) @ G
+        z = ca.SX.sym("z", n + plant.m)
+        fx, fu, _ = plant.jac(z[:n], z[n:], ca.DM.zeros(plant.r))
+        AK = fx + ca.mtimes(fu, ca.DM(np.asarray(K, dtype=float)))
+        M = ca.mtimes([ca.DM(H), AK, ca.DM(G)])
+        S = ca.DM(C) - ca.mtimes(M.T, M)
+        self.ms = MeanValue(ca.vertcat(ca.vec(M), ca.vec(S)), z)
+        self.numeric = ca.Function("ms_z", [z], [ca.vec(M), ca.vec(S)])
+
+    def matrices(self, ylo: FloatArray, yhi: FloatArray) -> LambdaMu:
+        """λ̄_b, μ_b on the y-boxes (N, p); ``inf`` / ``-inf`` where the steady states of a
+        box are not enclosed."""
+        ss = self.steady.enclose(ylo, yhi)
+        zlo = np.where(ss.ok[:, None], ss.zlo, 0.0)
+        zhi = np.where(ss.ok[:, None], ss.zhi, 0.0)
+        glo, ghi, _, _ = self.ms.enclose(zlo, zhi)
+        lam, mu = weyl_lambda_mu(*interval_ms(glo, ghi, self.n))
+        lam = np.where(ss.ok & np.isfinite(lam), lam, INF)
+        mu = np.where(ss.ok & np.isfinite(mu), mu, -INF)
+        return LambdaMu(lam, mu)
+
+    def numeric_lambda_mu(self, ys: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Floating-point ``‖M‖₂²`` and ``λ_min(S)`` at the numerical steady states of
+        ``ys`` (N, p) (samples: not certified); (N,) each."""
+        n, N = self.n, len(ys)
+        st = steady_state(self.plant, ys)
+        z = np.hstack([st.x, st.u])
+        Mv, Sv = self.numeric.map(N)(z.T)
+        M = np.asarray(Mv, dtype=float).T.reshape(-1, n, n).transpose(0, 2, 1)
+        S = np.asarray(Sv, dtype=float).T.reshape(-1, n, n).transpose(0, 2, 1)
+        lam = np.linalg.norm(M, 2, axis=(1, 2)) ** 2
+        mu = np.linalg.eigvalsh(0.5 * (S + np.transpose(S, (0, 2, 1))))[:, 0]
+        return np.where(st.ok, lam, np.nan), np.where(st.ok, mu, np.nan)

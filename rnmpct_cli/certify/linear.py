@@ -26,6 +26,7 @@ from .bnb import (
     pruner,
 )
 from .functions import TerminalFunctions
+from .implicit import ImplicitMatrices
 from .rounding import BoolArray, FloatArray, IntArray
 
 
@@ -89,7 +90,7 @@ class _Bounded(Batch):
 
 
 def _linear_bnb(
-    fns: TerminalFunctions,
+    fns: TerminalFunctions | ImplicitMatrices,
     poly: Polytope,
     lam_target: float,
     mu_target: float,
@@ -136,7 +137,7 @@ def certify_linear(
     max_boxes: int = 200_000,
     n_samples: int = 2000,
     seed: int = 0,
-    functions: TerminalFunctions | None = None,
+    functions: TerminalFunctions | ImplicitMatrices | None = None,
 ) -> LinearCertificate | None:
     """Certified ``λ̄ ≥ max ‖P^{1/2}A_K P^{-1/2}‖₂²`` and ``μ ≤ min λ_min(S)`` over the whole Y_t
     (the linearised Assumption 7.5 and eq. (rnmpct_lyap_ineq)).
@@ -146,7 +147,7 @@ def certify_linear(
     design : Design
         Needs ``gain`` and ``setpoints``.
     plant : Plant
-        Needs ``closed_form``.
+        A closed form, or a square steady-state system (``p = m``).
     tol : float
         Relative tolerance against the sampled max of ``‖M‖²`` / min of ``λ_min(S)``.
     max_boxes : int
@@ -156,21 +157,29 @@ def certify_linear(
         Samples of Y_t for the targets ``max ‖M‖²`` / ``min λ_min(S)``.
     seed : int
         Seed of the samples.
-    functions : TerminalFunctions, optional
-        Reused (its enclosure caches too); built from the design if absent.
+    functions : TerminalFunctions or ImplicitMatrices, optional
+        Reused (its enclosure caches too); built from the design if absent: from the
+        closed form, or else over the Krawczyk enclosures of the steady states
+        (:class:`~.implicit.ImplicitMatrices`).
 
     Returns
     -------
     LinearCertificate or None
-        ``None`` without a closed-form steady state.
+        ``None`` without a closed-form steady state when ``p != m``.
     """
     t0 = time.perf_counter()
-    if plant.closed_form is None:
-        return None
-    fns = functions or TerminalFunctions.for_design(design, plant)
+    fns = functions
+    if fns is None:
+        if plant.closed_form is not None:
+            fns = TerminalFunctions.for_design(design, plant)
+        elif plant.p == plant.m:
+            fns = ImplicitMatrices(plant, design.gain.K, design.gain.P, design.spec.Q)
+        else:
+            return None
     poly = design.setpoints.polytope
     ys = poly.interior_samples(n_samples, seed=seed)
     lam_s, mu_s = fns.numeric_lambda_mu(ys)
+    lam_s, mu_s = lam_s[np.isfinite(lam_s)], mu_s[np.isfinite(mu_s)]
     budget = Budget(max_boxes)
     res = _linear_bnb(fns, poly, float(lam_s.max()), float(mu_s.min()), tol, budget)
     leaves = res.value

@@ -28,6 +28,7 @@ from ..certify import (
     certify_linear,
     certify_steady_state_jacobian,
 )
+from ..certify.implicit import ImplicitMatrices
 from ..design.lipschitz import domain_box, entry_table, jacobian_blocks
 from ..design.types import Design, terminal_inflation
 from ..model.plant import Plant
@@ -57,6 +58,8 @@ NEEDS_CLOSED_FORM = (
 #: states (:func:`room_certified_implicit`, :func:`ass3_steady_state_certified`)
 IMPLICIT_CONDITIONS = (
     "ass3.steady_state_jacobian",
+    "lmi.contraction",
+    "lmi.lyapunov_decrease",
     "ass9.setpoints_admissible",
     "ass7.2_omega_in_Z",
     "ass7.3_xf_in_Z",
@@ -219,7 +222,8 @@ def lmi_certified(design: Design, plant: Plant, old: tuple[Check, Check]) -> lis
     design : Design
         Gives K, P, ζ, the weights Q, R and Y_t.
     plant : Plant
-        Linearised in closed form over y-boxes covering Y_t.
+        Linearised over y-boxes covering Y_t (in closed form, or over the Krawczyk
+        enclosures of the steady states).
     old : (Check, Check)
         The sampled ``lmi.contraction`` and ``lmi.lyapunov_decrease``.
 
@@ -229,9 +233,16 @@ def lmi_certified(design: Design, plant: Plant, old: tuple[Check, Check]) -> lis
         The two replacements, in the order of ``old``.
     """
     spec, g = design.spec, design.gain
-    fns = TerminalFunctions(plant, g.K, g.P, spec.Q + g.K.T @ spec.R @ g.K)
+    Qk = spec.Q + g.K.T @ spec.R @ g.K
+    if plant.closed_form is not None:
+        fns: TerminalFunctions | ImplicitMatrices = TerminalFunctions(plant, g.K, g.P, Qk)
+    elif plant.p == plant.m:
+        fns = ImplicitMatrices(plant, g.K, g.P, Qk)
+    else:
+        why = "no closed-form steady state and p != m"
+        return [not_certified(c, why) for c in old]
     lin = certify_linear(design, plant, functions=fns)
-    assert lin is not None  # None only without a closed-form steady state
+    assert lin is not None
     margins = (
         (
             g.zeta - lin.lambda_bar,
@@ -400,7 +411,10 @@ def certified_checks(
         say("certifying Ass. 3, 9, 7.2, 7.3 over Y_t (Krawczyk enclosures of the steady states)")
         name3 = "ass3.steady_state_jacobian"
         new[name3] = ass3_steady_state_certified(design, plant, by_name[name3])
-        room = [by_name[n] for n in IMPLICIT_CONDITIONS[1:]]
+        say("certifying the linearised LMIs over Y_t")
+        lmis = (by_name["lmi.contraction"], by_name["lmi.lyapunov_decrease"])
+        new |= {c.name: c for c in lmi_certified(design, plant, lmis)}
+        room = [by_name[n] for n in IMPLICIT_CONDITIONS[3:]]
         new |= {c.name: c for c in room_certified_implicit(design, plant, room)}
         rest = [n for n in NEEDS_CLOSED_FORM if n not in IMPLICIT_CONDITIONS]
         new |= {

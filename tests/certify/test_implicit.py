@@ -11,6 +11,7 @@ import pytest
 
 from rnmpct_cli.certify.admissibility import certify_admissibility
 from rnmpct_cli.certify.implicit import ImplicitSteadyState
+from rnmpct_cli.certify.linear import certify_linear
 from rnmpct_cli.certify.steady_state import certify_steady_state_jacobian
 from rnmpct_cli.design.types import terminal_inflation
 from rnmpct_cli.model.plant import build_plant, steady_state
@@ -99,8 +100,9 @@ def test_enclosures_hold_the_closed_form_and_shrink_with_the_box(
 def test_certificates_without_a_closed_form_match_those_with_one(
     reference, plant, implicit_four_tank
 ) -> None:
-    """verify without a closed form: Ass. 3, 9, 7.2 and 7.3 certified from the Krawczyk
-    enclosures, with the margins the closed form gives; the rest named not certified."""
+    """verify without a closed form: Ass. 3, 9, 7.2, 7.3 and the linearised LMIs certified
+    from the Krawczyk enclosures, with the closed form's margins; the rest named not
+    certified."""
     checks = certified_checks(
         reference, implicit_four_tank, sampled_checks(reference, implicit_four_tank)
     )
@@ -122,6 +124,13 @@ def test_certificates_without_a_closed_form_match_those_with_one(
     assert jac.evidence is Evidence.CERTIFIED and "Krawczyk" in jac.method
     ref = certify_steady_state_jacobian(reference, plant)
     assert 0 < jac.margin <= 1 and ref.certified
+    # the linearised LMIs over the enclosures: the closed form's lambda_bar and mu to 2e-3
+    lin = certify_linear(reference, plant)
+    c = by["lmi.contraction"]
+    assert c.evidence is Evidence.CERTIFIED
+    assert c.margin == pytest.approx(reference.gain.zeta - lin.lambda_bar, abs=2e-3)
+    assert c.margin <= reference.gain.zeta - lin.lambda_sampled
+    assert by["lmi.lyapunov_decrease"].evidence is Evidence.CERTIFIED
     for name in ("ass7.5_invariance", "ass7.lyapunov_decrease", "ass10.offset_vs_terminal"):
         assert by[name].evidence is not Evidence.CERTIFIED
         assert "no closed-form steady state" in by[name].not_certified
