@@ -17,7 +17,9 @@ Modules
 * ``functions``: the terminal ingredients ``M(y)``, ``S(y)``, ``ê`` and their enclosures;
 * ``linear``: λ̄ and μ over Y_t;
 * ``remainder``: η and the analytic margins of Assumption 7.5 and eq. (rnmpct_lyap_ineq);
-* ``directional``, ``terminal``: the directional certificate at one level;
+* ``ybox``: the y-box certificate at one level (interval matrices, polynomial in n);
+* ``directional``, ``terminal``: the directional certificate at one level (and the rule
+  choosing between the two);
 * ``level``: the largest certified level; ``design_certificate``: the whole certificate of a design.
 
 Floating point: interval enclosures are outward rounded, and so is the post-processing
@@ -54,6 +56,7 @@ from .steady_state import (
     steady_state_expressions,
 )
 from .terminal import MAX_BOXES, DirectionalCertificate, certify_terminal
+from .ybox import TerminalMethod, YBoxResult, box_betas, directional_affordable, ybox_search
 
 __all__ = [
     "MAX_BOXES",
@@ -70,8 +73,11 @@ __all__ = [
     "RemainderBound",
     "TerminalCertificate",
     "TerminalFunctions",
+    "TerminalMethod",
     "UnsupportedOperationError",
+    "YBoxResult",
     "admissibility_expressions",
+    "box_betas",
     "certified_abs_sup",
     "certified_level",
     "certified_steady_state_lipschitz",
@@ -82,8 +88,10 @@ __all__ = [
     "certify_steady_state_jacobian",
     "certify_terminal",
     "decrease_margin",
+    "directional_affordable",
     "invariance_margin",
     "remainder_bound",
     "remainder_eta",
     "steady_state_expressions",
+    "ybox_search",
 ]

@@ -21,6 +21,7 @@ from .remainder import RemainderBound, certify_remainder, decrease_margin, invar
 from .rounding import INF
 from .steady_state import NO_CLOSED_FORM, premise_failure
 from .terminal import MAX_BOXES, DirectionalCertificate, certify_terminal
+from .ybox import TerminalMethod
 
 
 @dataclass(frozen=True)
@@ -243,11 +244,17 @@ def _conditions(
     adm, inv_a, dec_a = an.adm, an.inv_a, an.dec_a
     inv_m = max(inv_a, here.invariance_margin if here is not None else -INF)
     dec_m = max(dec_a, here.decrease_margin if here is not None else -INF)
-    why_dir = (
-        f"directional B&B ({here.n_boxes} boxes, inner ball r0={here.inner_radius:.2f})"
-        if here is not None
-        else "analytic"
-    )
+    why_dir = "analytic"
+    if here is not None:
+        mem = f"memory bound {here.memory_bytes / 2**20:.0f} MiB"
+        if here.kind is TerminalMethod.YBOX:
+            why_dir = f"y-box interval matrices ({here.n_boxes} y-boxes, {mem})"
+        else:
+            why_dir = (
+                f"y-box interval matrices ({here.ybox_boxes} y-boxes) + directional B&B on "
+                f"those left open ({here.n_boxes - here.ybox_boxes} boxes, inner ball "
+                f"r0={here.inner_radius:.2f}, {mem})"
+            )
     skipped = (
         ""
         if an.room_ok

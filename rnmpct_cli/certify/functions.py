@@ -10,6 +10,7 @@ form is an exact equilibrium), ``A_K(y) = f_x + f_u K`` at ``(x_s, u_s)``,
 
 from __future__ import annotations
 
+import functools
 import itertools
 from dataclasses import dataclass
 
@@ -94,12 +95,22 @@ class TerminalFunctions:
         self.tri = [(i, a, b) for i in range(n) for a in range(n) for b in range(a, n)]
         htri = ca.vertcat(*[hs[i][a, b] for (i, a, b) in self.tri])
         self.fnom = IntervalEvaluator(ca.Function("f_nominal", [w], [plant.f(x, u, w0)]))
-        jt = ca.jacobian(htri, w)
-        self.dhess = IntervalEvaluator(ca.Function("dhess_phi", [w], [ca.densify(ca.vec(jt))]))
-        self.d2hess = IntervalEvaluator(
-            ca.Function("d2hess_phi", [w], [ca.densify(ca.vec(ca.jacobian(ca.vec(jt), w)))])
-        )
+        self._htri, self._w = htri, w
         self.cache: dict[bytes, tuple[FloatArray, ...]] = {}
+
+    @functools.cached_property
+    def dhess(self) -> IntervalEvaluator:
+        """``w ↦ ∂(upper triangles of ∇²φ_j)/∂w`` (only the directional certificate needs
+        it: built on first use, its size grows as n⁴)."""
+        jt = ca.jacobian(self._htri, self._w)
+        return IntervalEvaluator(ca.Function("dhess_phi", [self._w], [ca.densify(ca.vec(jt))]))
+
+    @functools.cached_property
+    def d2hess(self) -> IntervalEvaluator:
+        """``w ↦ ∂²(upper triangles of ∇²φ_j)/∂w²`` (built on first use, size n⁵)."""
+        jt = ca.vec(ca.jacobian(self._htri, self._w))
+        d2 = ca.densify(ca.vec(ca.jacobian(jt, self._w)))
+        return IntervalEvaluator(ca.Function("d2hess_phi", [self._w], [d2]))
 
     @classmethod
     def for_design(cls, design: Design, plant: Plant) -> TerminalFunctions:

@@ -45,11 +45,20 @@ from .functions import TerminalFunctions
 from .linear import LinearCertificate, certify_linear
 from .remainder import certify_remainder, decrease_margin
 from .rounding import INF, REL_SAFETY, BoolArray, FloatArray, IntArray, sqnorm_dn, sqnorm_up, up
+from .ybox import (
+    YBOX_MAX_BOXES,
+    TerminalMethod,
+    YBoxResult,
+    directional_affordable,
+    ybox_memory_bytes,
+    ybox_search,
+)
 
 
 @dataclass(frozen=True, eq=False)
 class DirectionalCertificate:
-    """Certificate of Ass. 7.5 and eq. (rnmpct_lyap_ineq) at one level ρ (B&B over (y, ξ)).
+    """Certificate of Ass. 7.5 and eq. (rnmpct_lyap_ineq) at one level ρ: the y-box
+    certificate alone, or with the B&B over (y, ξ) on the y-boxes it left open (``kind``).
 
     Attributes
     ----------
@@ -86,6 +95,15 @@ class DirectionalCertificate:
         Wall-clock time (measured, never used to decide).
     method : str
         How it was certified (for reports).
+    kind : TerminalMethod
+        Which certificate decided: the y-box certificate alone (:mod:`.ybox`; then
+        ``inner_radius`` is 1, the whole ball) or the y-box certificate and the directional
+        branch and bound on the y-boxes it left open.
+    ybox_boxes : int
+        y-boxes bounded by the y-box certificate (included in ``n_boxes``).
+    memory_bytes : int
+        Bound of the memory the searches may hold (their box budgets times the bytes per
+        box, plus one batch of work arrays).
     """
 
     rho: float
@@ -109,6 +127,9 @@ class DirectionalCertificate:
         "forms with cancellation-free second derivatives of ê = P^{1/2}e/s; ξᵀSξ ≥ μ_b‖ξ‖² "
         "or a centred form; inner ball ‖δ‖_P ≤ r₀√ρ_Ω by the analytic decrease certificate"
     )
+    kind: TerminalMethod = TerminalMethod.DIRECTIONAL
+    ybox_boxes: int = 0
+    memory_bytes: int = 0
 
     @property
     def budget_note(self) -> str:
@@ -117,8 +138,54 @@ class DirectionalCertificate:
 
 
 #: box budget of one directional branch and bound (the reference four-tank design needs
-#: about 125 000 boxes at its ρ)
+#: about 125 000 boxes at its ρ); capped so that its boxes fit in :data:`DIRECTIONAL_MEMORY`
 MAX_BOXES = 5_000_000
+
+#: bytes the boxes of one directional branch and bound may hold (its box budget is capped
+#: to :func:`directional_budget`)
+DIRECTIONAL_MEMORY = 2 * 2**30
+
+_YBOX_METHOD = (
+    "y-box interval matrices, ξ never split: ‖v‖ ≤ √λ̄_b + ½β_b, V_f(φ) − V_f(δ) + δᵀQδ ≤ "
+    "−(μ_b − √λ̄_b β_b − ¼β_b²)‖δ‖²_P with λ̄_b, μ_b of [M](Y_b), [S](Y_b) (midpoint + "
+    "radius norm, Weyl) and ‖ê‖ ≤ ½β_b‖ξ‖² from interval Hessians; branch and bound in y only"
+)
+
+
+def directional_item_bytes(n: int, p: int) -> int:
+    """Bytes of one (y, ξ) box of the directional branch and bound: its bounds, the
+    ``2 · 2^(p+n)`` vertex values and a few scalars, twice (the work list is copied when
+    boxes are added).
+
+    Parameters
+    ----------
+    n, p : int
+        State and output dimensions.
+
+    Returns
+    -------
+    int
+    """
+    return 2 * 8 * (2 * 2 ** (p + n) + 3 * (p + n) + 8)
+
+
+def directional_budget(n: int, p: int, max_boxes: int = MAX_BOXES) -> int:
+    """The box budget of a directional branch and bound: ``max_boxes``, capped so that
+    its boxes fit in :data:`DIRECTIONAL_MEMORY` (:func:`directional_item_bytes`).
+
+    Parameters
+    ----------
+    n, p : int
+        State and output dimensions.
+    max_boxes : int
+        The requested budget.
+
+    Returns
+    -------
+    int
+    """
+    return int(max(1, min(max_boxes, DIRECTIONAL_MEMORY // directional_item_bytes(n, p))))
+
 
 _R = float(up(1.0 + 1e-9))  # the ξ-boxes cover the ball of radius R ≥ 1
 _R2 = float(up(_R * _R))
@@ -337,9 +404,18 @@ def certify_terminal(
     linear: LinearCertificate | None = None,
     max_boxes: int = MAX_BOXES,
     functions: TerminalFunctions | None = None,
+    method: TerminalMethod | None = None,
 ) -> DirectionalCertificate | None:
-    """Directional certificate of Ass. 7.5 and eq. (rnmpct_lyap_ineq) at level ρ, for all
-    ``y ∈ Y_t`` and ``‖δ‖_P ≤ √ρ_Ω``.
+    """Certificate of Ass. 7.5 and eq. (rnmpct_lyap_ineq) at level ρ, for all ``y ∈ Y_t``
+    and ``‖δ‖_P ≤ √ρ_Ω``.
+
+    First the y-box certificate (:func:`~.ybox.ybox_search`, polynomial in n); where it
+    leaves y-boxes open, the directional branch and bound over ``(y, ξ)`` boxes on those
+    y-boxes only, if the rule allows it: by default when ``2^(p+n) ≤``
+    :data:`~.ybox.DIRECTIONAL_MAX_VERTICES` (:func:`~.ybox.directional_affordable`, fixed
+    by the dimensions before any search). Without the fallback the y-box search bisects
+    its failing y-boxes (up to :data:`~.ybox.YBOX_MAX_BOXES`); with it, it only bounds
+    the start boxes. A condition is certified when it holds on every leaf of either.
 
     Parameters
     ----------
@@ -353,11 +429,15 @@ def certify_terminal(
     linear : LinearCertificate, optional
         Reused (its y-boxes start the search); computed if absent.
     max_boxes : int
-        Box budget of the branch and bound; when spent, the certificate says not certified
-        (the bounds found so far are reported, they are sound) and how many boxes it left
-        unsettled.
+        Box budget of the directional branch and bound (capped by
+        :func:`directional_budget` to bound its memory); when spent, the certificate says
+        not certified (the bounds found so far are reported, they are sound) and how many
+        boxes it left unsettled.
     functions : TerminalFunctions, optional
         Reused (its enclosure caches too); built from the design if absent.
+    method : TerminalMethod, optional
+        Force the y-box certificate alone (``YBOX``) or allow the directional fallback
+        whatever the dimensions (``DIRECTIONAL``); ``None``: the rule above.
 
     Returns
     -------
@@ -374,24 +454,36 @@ def certify_terminal(
     rho_omega = omega_level(rho, c)
     s = math.sqrt(rho_omega)
     kappa2 = rho / rho_omega
+    n, p, poly = fns.n, fns.p, design.setpoints.polytope
+    if method is None:
+        fallback = directional_affordable(n, p)
+    else:
+        fallback = method is TerminalMethod.DIRECTIONAL
+    yb = ybox_search(
+        fns, poly, s, kappa2, (linear.box_lo, linear.box_hi), bisect_boxes=not fallback
+    )
+    ymem = ybox_memory_bytes(n, p, fns.m)
+    if not fallback or yb.open_lo.shape[0] == 0:
+        return _ybox_certificate(rho, rho_omega, kappa2, yb, ymem, t0)
+    budget = directional_budget(n, p, max_boxes)
     r0, inner_margin, _ = _inner_radius(fns, linear, s)
     # without an inner ball the decrease near δ = 0 cannot be settled: certify Ass. 7.5 only
     r_eff = r0 if r0 > 0 else 2.0
     res, converged = _directional_bnb(
-        fns,
-        design.setpoints.polytope,
-        s,
-        kappa2,
-        r_eff,
-        Budget(max_boxes),
-        y_boxes=(linear.box_lo, linear.box_hi),
+        fns, poly, s, kappa2, r_eff, Budget(budget), y_boxes=(yb.open_lo, yb.open_hi)
     )
-    ub_c, m_d, refuted = res.value.worst_c, res.value.worst_d, res.value.refuted
-    bound = float(up(s * math.sqrt(ub_c))) if math.isfinite(ub_c) else INF
+    ub_c = max(res.value.worst_c, yb.worst_c_ok)
+    m_d, refuted = min(res.value.worst_d, yb.worst_d_ok), res.value.refuted
+    thr = kappa2 * (1.0 - REL_SAFETY)
     # the bounds folded over all leaves (settled or not) decide, each condition on its own
-    inv_ok = bool(ub_c <= kappa2 * (1.0 - REL_SAFETY) and refuted != "invariance")
-    dec_ok = bool(r0 > 0 and m_d > 0 and refuted != "decrease")
+    inv_ok = bool((ub_c <= thr and refuted != "invariance") or yb.worst_c <= thr)
+    dec_ok = bool((r0 > 0 and m_d > 0 and refuted != "decrease") or yb.worst_d >= REL_SAFETY)
+    if yb.worst_c <= thr:
+        ub_c = min(ub_c, yb.worst_c)
     dec_margin = min(m_d, inner_margin) if r0 > 0 else -INF
+    if yb.worst_d >= REL_SAFETY:
+        dec_margin = max(dec_margin, yb.worst_d)
+    bound = float(up(s * math.sqrt(ub_c))) if math.isfinite(ub_c) else INF
     return DirectionalCertificate(
         rho=float(rho),
         rho_omega=float(rho_omega),
@@ -403,9 +495,42 @@ def certify_terminal(
         inner_radius=float(r0),
         inner_margin=float(inner_margin),
         refuted=refuted,
-        n_boxes=int(res.n_boxes),
+        n_boxes=int(res.n_boxes + yb.n_boxes),
         converged=bool(converged),
-        max_boxes=int(max_boxes),
+        max_boxes=int(budget),
         unsettled=int(res.unsettled),
         seconds=time.perf_counter() - t0,
+        kind=TerminalMethod.DIRECTIONAL,
+        ybox_boxes=int(yb.n_boxes),
+        memory_bytes=int(ymem + budget * directional_item_bytes(n, p)),
+    )
+
+
+def _ybox_certificate(
+    rho: float, rho_omega: float, kappa2: float, yb: YBoxResult, memory: int, t0: float
+) -> DirectionalCertificate:
+    """The certificate from the y-box search alone (the whole ball is its "inner ball")."""
+    ub_c, m_d = yb.worst_c, yb.worst_d
+    s = math.sqrt(rho_omega)
+    bound = float(up(s * math.sqrt(ub_c))) if math.isfinite(ub_c) else INF
+    return DirectionalCertificate(
+        rho=float(rho),
+        rho_omega=float(rho_omega),
+        invariance_certified=bool(ub_c <= kappa2 * (1.0 - REL_SAFETY)),
+        invariance_bound=bound,
+        invariance_margin=float(math.sqrt(rho) - bound),
+        decrease_certified=bool(m_d >= REL_SAFETY),
+        decrease_margin=float(m_d),
+        inner_radius=1.0,
+        inner_margin=float(m_d),
+        refuted="",
+        n_boxes=int(yb.n_boxes),
+        converged=bool(yb.converged),
+        max_boxes=int(YBOX_MAX_BOXES),
+        unsettled=int(yb.unsettled),
+        seconds=time.perf_counter() - t0,
+        method=_YBOX_METHOD,
+        kind=TerminalMethod.YBOX,
+        ybox_boxes=int(yb.n_boxes),
+        memory_bytes=int(memory),
     )

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from rnmpct_cli.certify import certify_terminal
+from rnmpct_cli.certify.ybox import TerminalMethod
 
 pytest_plugins = ["certify_fixtures"]
 
@@ -20,6 +21,9 @@ def test_exhausted_budget_never_certifies_and_says_what_ran_out(ref, linear):
     assert not cert.invariance_certified and not cert.decrease_certified
     assert cert.max_boxes == 4000 and cert.n_boxes >= 4000 and cert.unsettled > 0
     assert cert.budget_note == f"box budget of 4000 spent with {cert.unsettled} boxes unsettled"
+    # n + p = 6: the y-box certificate, then the directional search on the boxes it left open
+    assert cert.kind is TerminalMethod.DIRECTIONAL and cert.ybox_boxes == linear.box_lo.shape[0]
+    assert cert.memory_bytes <= 3 * 2**30
     # counted in boxes, not seconds: the same run gives the same certificate, bit for bit
     again = runs[1]
     assert again is not None

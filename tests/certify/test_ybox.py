@@ -1,0 +1,178 @@
+"""The y-box certificate of Ass. 7.5 and eq. (rnmpct_lyap_ineq) (:mod:`rnmpct_cli.certify.ybox`):
+its bounds against brute-force sampling of (y, ξ), on the reference four-tank design and on a
+design of the six-tank cascade."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from certify_helpers import RNG_SEED, sqrt_factors
+
+from rnmpct_cli.certify import TerminalFunctions, certify_terminal
+from rnmpct_cli.certify.bnb import cover_boxes
+from rnmpct_cli.certify.terminal import directional_budget, directional_item_bytes
+from rnmpct_cli.certify.ybox import (
+    DIRECTIONAL_MAX_VERTICES,
+    TerminalMethod,
+    box_betas,
+    decrease_bound,
+    directional_affordable,
+    invariance_bound,
+    ybox_memory_bytes,
+    ybox_search,
+)
+from rnmpct_cli.design.pipeline import design_all
+from rnmpct_cli.design.types import terminal_inflation
+from rnmpct_cli.model.plant import build_plant
+from rnmpct_cli.model.spec import load_spec
+from rnmpct_cli.sets.ellipsoid import rho_omega as omega_level
+
+pytest_plugins = ["certify_fixtures"]
+
+CASCADE6 = Path(__file__).resolve().parents[2] / "configs" / "cascade" / "cascade_n6.yaml"
+
+
+@pytest.fixture(scope="module")
+def cascade6():
+    """A design of the six-tank cascade (about 5 s) and its plant."""
+    spec = load_spec(CASCADE6)
+    design, _ = design_all(spec)
+    return design, build_plant(spec)
+
+
+def _sampled(design, plant, ys, xis, s):
+    """Exact (floating-point) ``‖v‖²``, ``(‖v‖² − ξᵀCξ)/‖ξ‖²``, ``‖ê‖/‖ξ‖²``, ``‖M‖₂²`` and
+    ``λ_min(S)`` at the points ``(y, ξ)`` (N, p), (N, n), from the plant's own map and
+    Jacobians (written independently of the certificate)."""
+    K, P, Q = design.gain.K, design.gain.P, design.spec.Q
+    H, G = sqrt_factors(P)
+    n, N = plant.n, ys.shape[0]
+    xs, us = plant.closed_form.map(N)(ys.T)
+    xs, us = np.asarray(xs).T, np.asarray(us).T
+    delta = s * xis @ G.T
+    w0 = np.zeros((plant.r, N))
+    xp = np.asarray(plant.f.map(N)((xs + delta).T, (us + delta @ K.T).T, w0)).T
+    fx, fu, _ = plant.jac.map(N)(xs.T, us.T, w0)
+    fx = np.asarray(fx).reshape(n, N, n).transpose(1, 0, 2)
+    fu = np.asarray(fu).reshape(n, N, plant.m).transpose(1, 0, 2)
+    AK = fx + fu @ K
+    M = H[None] @ AK @ G[None]
+    v = (xp - xs) @ H.T / s
+    mxi = np.einsum("nij,nj->ni", M, xis)
+    C = np.eye(n) - G @ Q @ G
+    r2 = np.sum(xis * xis, axis=1)
+    c = np.sum(v * v, axis=1)
+    dec = (c - np.einsum("ni,ij,nj->n", xis, C, xis)) / r2
+    ehat = np.linalg.norm(v - mxi, axis=1) / r2
+    S = C[None] - np.transpose(M, (0, 2, 1)) @ M
+    return c, dec, ehat, np.linalg.norm(M, 2, axis=(1, 2)) ** 2, np.linalg.eigvalsh(S)[:, 0]
+
+
+def _points(lo, hi, n, k, rng):
+    """``k`` points y uniform in the box and ξ in the unit ball, two thirds on its sphere
+    (where the maxima are)."""
+    ys = lo + (hi - lo) * rng.random((k, lo.size))
+    xi = rng.standard_normal((k, n))
+    xi /= np.linalg.norm(xi, axis=1, keepdims=True)
+    rad = np.where(np.arange(k) % 3 == 0, rng.random(k) ** (1.0 / n), 1.0)
+    return ys, xi * np.maximum(rad, 1e-3)[:, None]
+
+
+@pytest.mark.parametrize("which", ["four_tank", "cascade6"])
+def test_ybox_bounds_are_above_the_sampled_maxima(which, request):
+    design, plant = request.getfixturevalue("ref" if which == "four_tank" else which)
+    fns = TerminalFunctions.for_design(design, plant)
+    rho = design.level.rho
+    s = math.sqrt(omega_level(rho, terminal_inflation(design)))
+    ylo, yhi = cover_boxes(design.setpoints.polytope, 3)
+    mat = fns.matrices(ylo, yhi)
+    beta = box_betas(fns, ylo, yhi, s)
+    c_ub = invariance_bound(mat.lam, beta)
+    m_lb = decrease_bound(mat.lam, mat.mu, beta)
+    rng = np.random.default_rng(RNG_SEED)
+    checked = 0
+    for b in range(ylo.shape[0]):
+        if not (np.isfinite(c_ub[b]) and np.isfinite(m_lb[b])):
+            continue  # a box leaving the plant's domain bounds nothing (and claims nothing)
+        ys, xis = _points(ylo[b], yhi[b], plant.n, 3000, rng)
+        c, dec, ehat, lam, mu = _sampled(design, plant, ys, xis, s)
+        ok = np.isfinite(c) & np.isfinite(dec)
+        assert ok.sum() > 2000
+        assert c[ok].max() <= c_ub[b]
+        assert dec[ok].max() <= -m_lb[b]
+        assert ehat[ok].max() <= 0.5 * beta[b]
+        assert lam[ok].max() <= mat.lam[b] and mu[ok].min() >= mat.mu[b]
+        checked += 1
+    assert checked >= 4
+
+
+def test_too_large_or_too_small_rho_is_not_certified(cascade6):
+    """On the cascade the terminal conditions bind at the ends: at 20ρ part of Ω leaves the
+    plant's domain (a tank level below zero: φ is undefined at sampled points), at ρ/100
+    the inflation c of Ω breaks the invariance at sampled points. Neither level is
+    certified, and the certified bound stays above the sampled values."""
+    design, plant = cascade6
+    c = terminal_inflation(design)
+    rng = np.random.default_rng(RNG_SEED)
+    ys = design.setpoints.polytope.interior_samples(200, seed=RNG_SEED)
+    ys = np.repeat(ys, 20, axis=0)
+    xi = rng.standard_normal((ys.shape[0], plant.n))
+    xi /= np.linalg.norm(xi, axis=1, keepdims=True)
+    rho = 20.0 * design.level.rho
+    s = math.sqrt(omega_level(rho, c))
+    v2, _, _, _, _ = _sampled(design, plant, ys, xi, s)
+    assert np.isnan(v2).any()  # f(x_s + δ, ...) undefined at a sampled δ ∈ Ω
+    cert = certify_terminal(design, plant, rho)
+    assert cert is not None and cert.kind is TerminalMethod.YBOX
+    assert not cert.invariance_certified and not cert.decrease_certified
+    rho = 0.01 * design.level.rho
+    s = math.sqrt(omega_level(rho, c))
+    v2, _, _, _, _ = _sampled(design, plant, ys, xi, s)
+    assert np.nanmax(v2) * s * s > rho  # f(Ω) ⊄ X_f at a sampled point
+    cert = certify_terminal(design, plant, rho)
+    assert cert is not None and not cert.invariance_certified
+    assert cert.invariance_bound**2 >= np.nanmax(v2) * s * s
+
+
+def test_rule_memory_and_determinism_on_the_cascade(cascade6):
+    design, plant = cascade6
+    n, p, m = plant.n, plant.p, plant.m
+    assert not directional_affordable(n, p) and directional_affordable(4, 2)
+    assert 2 ** (4 + 2) <= DIRECTIONAL_MAX_VERTICES < 2 ** (6 + 2)
+    runs = [certify_terminal(design, plant, 0.5 * design.level.rho) for _ in "ab"]
+    a, b = runs
+    assert a is not None and b is not None
+    assert a.kind is TerminalMethod.YBOX and a.inner_radius == 1.0
+    assert a.memory_bytes == ybox_memory_bytes(n, p, m) < 2**30
+    assert a.n_boxes == a.ybox_boxes > 0
+    keys = ("invariance_bound", "decrease_margin", "n_boxes", "unsettled", "converged")
+    assert [getattr(a, k) for k in keys] == [getattr(b, k) for k in keys]
+    # the directional budget is capped by its memory
+    assert directional_budget(n, p) * directional_item_bytes(n, p) <= 2 * 2**30
+
+
+def test_four_tank_boxes_go_to_the_directional_search(ref, linear):
+    """On the four-tank the triangle inequality ``‖Mξ + ê‖ ≤ √λ̄_b + ½β_b`` fails on most
+    y-boxes (the directional certificate exists for this): bounding the start boxes only
+    (``bisect_boxes=False``, as when the directional fallback follows), those are left
+    open, the others settle, and the margins stay below the sampled linear ones."""
+    design, plant = ref
+    fns = TerminalFunctions.for_design(design, plant)
+    rho = design.level.rho
+    rho_om = omega_level(rho, terminal_inflation(design))
+    y0 = (linear.box_lo, linear.box_hi)
+    res = ybox_search(
+        fns, design.setpoints.polytope, math.sqrt(rho_om), rho / rho_om, y0, bisect_boxes=False
+    )
+    B = linear.box_lo.shape[0]
+    assert res.n_boxes == B and not res.converged
+    # the open boxes are start boxes; the others are settled, both conditions with margin
+    assert B // 2 <= res.open_lo.shape[0] < B
+    start = {row.tobytes() for row in linear.box_lo}
+    assert all(row.tobytes() in start for row in res.open_lo)
+    assert res.worst_c_ok <= rho / rho_om and res.worst_d_ok > 0
+    assert res.worst_d <= linear.mu_sampled and res.worst_c >= linear.lambda_sampled
+    assert directional_affordable(plant.n, plant.p)
