@@ -33,13 +33,15 @@ sys.path.insert(0, str(ROOT))
 @dataclass(frozen=True)
 class Run:
     """One subprocess: wall seconds, peak resident MB, exit code (None: killed or crashed),
-    why killed (or the exception that crashed it), the NOT CERTIFIED / FAIL lines."""
+    why killed (or the exception that crashed it), the NOT CERTIFIED / FAIL lines, and the
+    CPU seconds (user + system) of the process (comparable under load, unlike wall time)."""
 
     seconds: float
     peak_mb: float
     returncode: int | None
     killed: str
     tail: str
+    cpu_s: float = float("nan")
 
 
 def _tree_rss(proc: psutil.Process) -> int:
@@ -88,7 +90,9 @@ def run_limited(cmd: list[str], limit_s: float, limit_gb: float) -> Run:
     if any(ln.startswith("Traceback") for ln in lines):
         # an uncaught exception (e.g. numpy's ArrayMemoryError) also exits 1: not a failed check
         killed = "crashed: " + lines[-1].strip()[:300]
-    return Run(seconds, peak / 2**20, None if killed else child.returncode, killed, tail[:400])
+    cpu = usage.ru_utime + usage.ru_stime
+    code = None if killed else child.returncode
+    return Run(seconds, peak / 2**20, code, killed, tail[:400], cpu)
 
 
 def _outcome(r: Run) -> str:
@@ -98,7 +102,7 @@ def _outcome(r: Run) -> str:
 
 
 def _fmt(r: Run) -> str:
-    return f"{r.seconds:7.1f} s {r.peak_mb:7.0f} MB  {_outcome(r)}"
+    return f"{r.seconds:7.1f} s ({r.cpu_s:6.1f} s CPU) {r.peak_mb:7.0f} MB  {_outcome(r)}"
 
 
 def _finished(r: Run | None) -> bool:
@@ -166,6 +170,7 @@ def main() -> None:
         ns = [n for n, _ in ok]
         print(
             f"{what}: time exponent {_fit(ns, [r.seconds for _, r in ok])}; "
+            f"CPU time exponent {_fit(ns, [r.cpu_s for _, r in ok])}; "
             f"memory exponent {_fit(ns, [r.peak_mb for _, r in ok])}"
         )
 

@@ -262,6 +262,8 @@ def _conditions(
     )
     if here is not None and here.budget_note:
         skipped += "; " + here.budget_note
+    if here is not None and here.fallback_note:
+        skipped += "; " + here.fallback_note
     room = "support function + certified room over Y_t"
     return (
         ConditionResult(

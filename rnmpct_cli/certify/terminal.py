@@ -46,6 +46,7 @@ from .linear import LinearCertificate, certify_linear
 from .remainder import certify_remainder, decrease_margin
 from .rounding import INF, REL_SAFETY, BoolArray, FloatArray, IntArray, sqnorm_dn, sqnorm_up, up
 from .ybox import (
+    DIRECTIONAL_MAX_VERTICES,
     YBOX_MAX_BOXES,
     TerminalMethod,
     YBoxResult,
@@ -104,6 +105,12 @@ class DirectionalCertificate:
     memory_bytes : int
         Bound of the memory the searches may hold (their box budgets times the bytes per
         box, plus one batch of work arrays).
+    open_boxes : int
+        y-boxes the y-box certificate left open (to the directional search when it ran).
+    directional_root_bytes : int
+        Memory the directional search would need for its root boxes alone on those
+        (``open_boxes · 2^n`` boxes of :func:`directional_item_bytes`); reported when the
+        rule did not run it.
     """
 
     rho: float
@@ -130,11 +137,27 @@ class DirectionalCertificate:
     kind: TerminalMethod = TerminalMethod.DIRECTIONAL
     ybox_boxes: int = 0
     memory_bytes: int = 0
+    open_boxes: int = 0
+    directional_root_bytes: int = 0
 
     @property
     def budget_note(self) -> str:
         """``""``, or the box budget that ran out and the leaves it left unsettled."""
         return budget_note(self.max_boxes, self.unsettled)
+
+    @property
+    def fallback_note(self) -> str:
+        """``""``, or (y-box certificate alone, not certified) what the directional search
+        it did not run would have needed to start."""
+        certified = self.invariance_certified and self.decrease_certified
+        if self.kind is not TerminalMethod.YBOX or certified or not self.open_boxes:
+            return ""
+        gib = self.directional_root_bytes / 2**30
+        return (
+            f"{self.open_boxes} y-boxes left open; the directional search (not run: more "
+            f"than {DIRECTIONAL_MAX_VERTICES} vertices per (y, xi) box) would need "
+            f"{gib:.3g} GiB for its root boxes alone"
+        )
 
 
 #: box budget of one directional branch and bound (the reference four-tank design needs
@@ -464,7 +487,8 @@ def certify_terminal(
     )
     ymem = ybox_memory_bytes(n, p, fns.m)
     if not fallback or yb.open_lo.shape[0] == 0:
-        return _ybox_certificate(rho, rho_omega, kappa2, yb, ymem, t0)
+        roots = yb.open_lo.shape[0] * 2**n * directional_item_bytes(n, p)
+        return _ybox_certificate(rho, rho_omega, kappa2, yb, ymem, roots, t0)
     budget = directional_budget(n, p, max_boxes)
     r0, inner_margin, _ = _inner_radius(fns, linear, s)
     # without an inner ball the decrease near δ = 0 cannot be settled: certify Ass. 7.5 only
@@ -503,11 +527,19 @@ def certify_terminal(
         kind=TerminalMethod.DIRECTIONAL,
         ybox_boxes=int(yb.n_boxes),
         memory_bytes=int(ymem + budget * directional_item_bytes(n, p)),
+        open_boxes=int(yb.open_lo.shape[0]),
+        directional_root_bytes=int(yb.open_lo.shape[0] * 2**n * directional_item_bytes(n, p)),
     )
 
 
 def _ybox_certificate(
-    rho: float, rho_omega: float, kappa2: float, yb: YBoxResult, memory: int, t0: float
+    rho: float,
+    rho_omega: float,
+    kappa2: float,
+    yb: YBoxResult,
+    memory: int,
+    root_bytes: int,
+    t0: float,
 ) -> DirectionalCertificate:
     """The certificate from the y-box search alone (the whole ball is its "inner ball")."""
     ub_c, m_d = yb.worst_c, yb.worst_d
@@ -533,4 +565,6 @@ def _ybox_certificate(
         kind=TerminalMethod.YBOX,
         ybox_boxes=int(yb.n_boxes),
         memory_bytes=int(memory),
+        open_boxes=int(yb.open_lo.shape[0]),
+        directional_root_bytes=int(root_bytes),
     )

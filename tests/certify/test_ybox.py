@@ -148,6 +148,11 @@ def test_rule_memory_and_determinism_on_the_cascade(cascade6):
     assert a.kind is TerminalMethod.YBOX and a.inner_radius == 1.0
     assert a.memory_bytes == ybox_memory_bytes(n, p, m) < 2**30
     assert a.n_boxes == a.ybox_boxes > 0
+    # not certified there: the report says what the directional search would have needed
+    assert not (a.invariance_certified and a.decrease_certified)
+    assert a.open_boxes > 0
+    assert a.directional_root_bytes == a.open_boxes * 2**n * directional_item_bytes(n, p)
+    assert f"{a.open_boxes} y-boxes left open" in a.fallback_note
     keys = ("invariance_bound", "decrease_margin", "n_boxes", "unsettled", "converged")
     assert [getattr(a, k) for k in keys] == [getattr(b, k) for k in keys]
     # the directional budget is capped by its memory
