@@ -333,7 +333,8 @@ def verify(
         int,
         typer.Option(
             help="Box budget of each directional branch and bound of the certification "
-            "(work, not seconds: the same certificate on any machine).",
+            "(work, not seconds: the same certificate on any machine), capped so that its "
+            "boxes fit in 2 GiB.",
             min=1,
         ),
     ] = 5_000_000,
