@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from certify_helpers import RNG_SEED, sqrt_factors
 
-from rnmpct_cli.certify import TerminalFunctions, certify_terminal
+from rnmpct_cli.certify import TerminalFunctions, certify_linear, certify_terminal
 from rnmpct_cli.certify.bnb import cover_boxes
 from rnmpct_cli.certify.terminal import directional_budget, directional_item_bytes
 from rnmpct_cli.certify.ybox import (
@@ -41,6 +41,14 @@ def cascade6():
     spec = load_spec(CASCADE6)
     design, _ = design_all(spec)
     return design, build_plant(spec)
+
+
+@pytest.fixture(scope="module")
+def cascade6_reuse(cascade6):
+    """Its terminal functions and λ̄, μ certificate, shared by the certificates below."""
+    design, plant = cascade6
+    fns = TerminalFunctions.for_design(design, plant)
+    return {"functions": fns, "linear": certify_linear(design, plant, functions=fns)}
 
 
 def _sampled(design, plant, ys, xis, s):
@@ -109,7 +117,7 @@ def test_ybox_bounds_are_above_the_sampled_maxima(which, request):
     assert checked >= 4
 
 
-def test_too_large_or_too_small_rho_is_not_certified(cascade6):
+def test_too_large_or_too_small_rho_is_not_certified(cascade6, cascade6_reuse):
     """On the cascade the terminal conditions bind at the ends: at 20ρ part of Ω leaves the
     plant's domain (a tank level below zero: φ is undefined at sampled points), at ρ/100
     the inflation c of Ω breaks the invariance at sampled points. Neither level is
@@ -125,24 +133,24 @@ def test_too_large_or_too_small_rho_is_not_certified(cascade6):
     s = math.sqrt(omega_level(rho, c))
     v2, _, _, _, _ = _sampled(design, plant, ys, xi, s)
     assert np.isnan(v2).any()  # f(x_s + δ, ...) undefined at a sampled δ ∈ Ω
-    cert = certify_terminal(design, plant, rho)
+    cert = certify_terminal(design, plant, rho, **cascade6_reuse)
     assert cert is not None and cert.kind is TerminalMethod.YBOX
     assert not cert.invariance_certified and not cert.decrease_certified
     rho = 0.01 * design.level.rho
     s = math.sqrt(omega_level(rho, c))
     v2, _, _, _, _ = _sampled(design, plant, ys, xi, s)
     assert np.nanmax(v2) * s * s > rho  # f(Ω) ⊄ X_f at a sampled point
-    cert = certify_terminal(design, plant, rho)
+    cert = certify_terminal(design, plant, rho, **cascade6_reuse)
     assert cert is not None and not cert.invariance_certified
     assert cert.invariance_bound**2 >= np.nanmax(v2) * s * s
 
 
-def test_rule_memory_and_determinism_on_the_cascade(cascade6):
+def test_rule_memory_and_determinism_on_the_cascade(cascade6, cascade6_reuse):
     design, plant = cascade6
     n, p, m = plant.n, plant.p, plant.m
     assert not directional_affordable(n, p) and directional_affordable(4, 2)
     assert 2 ** (4 + 2) <= DIRECTIONAL_MAX_VERTICES < 2 ** (6 + 2)
-    runs = [certify_terminal(design, plant, 0.5 * design.level.rho) for _ in "ab"]
+    runs = [certify_terminal(design, plant, 0.5 * design.level.rho, **cascade6_reuse) for _ in "ab"]
     a, b = runs
     assert a is not None and b is not None
     assert a.kind is TerminalMethod.YBOX and a.inner_radius == 1.0
