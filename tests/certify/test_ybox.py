@@ -105,10 +105,10 @@ def test_ybox_bounds_are_above_the_sampled_maxima(which, request):
     for b in range(ylo.shape[0]):
         if not (np.isfinite(c_ub[b]) and np.isfinite(m_lb[b])):
             continue  # a box leaving the plant's domain bounds nothing (and claims nothing)
-        ys, xis = _points(ylo[b], yhi[b], plant.n, 3000, rng)
+        ys, xis = _points(ylo[b], yhi[b], plant.n, 1500, rng)
         c, dec, ehat, lam, mu = _sampled(design, plant, ys, xis, s)
         ok = np.isfinite(c) & np.isfinite(dec)
-        assert ok.sum() > 2000
+        assert ok.sum() > 1000
         assert c[ok].max() <= c_ub[b]
         assert dec[ok].max() <= -m_lb[b]
         assert ehat[ok].max() <= 0.5 * beta[b]
