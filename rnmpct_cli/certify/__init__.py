@@ -32,9 +32,11 @@ from .admissibility import (
     admissibility_expressions,
     certify_admissibility,
 )
+from .affine import AffineEvaluator
 from .branch_and_bound import AbsSupBound, certified_abs_sup
 from .design_certificate import ConditionResult, TerminalCertificate, certify_design
 from .functions import TerminalFunctions
+from .guards import EnclosureFailure, FailureKind, first_failure
 from .interval import Interval, IntervalDomainError, IntervalEvaluator, UnsupportedOperationError
 from .level import certified_level
 from .linear import LinearCertificate, certify_linear
@@ -60,8 +62,11 @@ __all__ = [
     "NO_CLOSED_FORM",
     "AbsSupBound",
     "AdmissibilityCertificate",
+    "AffineEvaluator",
     "ConditionResult",
     "DirectionalCertificate",
+    "EnclosureFailure",
+    "FailureKind",
     "Interval",
     "IntervalDomainError",
     "IntervalEvaluator",
@@ -82,6 +87,7 @@ __all__ = [
     "certify_steady_state_jacobian",
     "certify_terminal",
     "decrease_margin",
+    "first_failure",
     "invariance_margin",
     "remainder_bound",
     "remainder_eta",

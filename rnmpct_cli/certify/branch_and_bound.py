@@ -18,7 +18,13 @@ Every output ``k`` and sign ``s = +-1`` is a separate problem ``sup_z s*g_k(z)``
 ``(box, k, s)`` items. For an item the bound is the minimum of
 
 1. the natural interval enclosure of ``s*g_k`` on the box ``X``;
-2. when ``g_k`` is continuous on ``X`` (no jump operation on the tape, no pole or
+2. in the second search (for the outputs a first search with 1. and 3. alone leaves
+   unsettled within a tenth of the box budget, at most 500 boxes per root item), on
+   every box that 1. and 3. do not settle: the enclosures of ``g_k`` and of its gradient
+   in affine arithmetic (:mod:`rnmpct_cli.certify.affine`, which keeps the dependency of
+   the sub-expressions on the box variables), intersected with the natural ones, and 3.
+   computed from them;
+3. when ``g_k`` is continuous on ``X`` (no jump operation on the tape, no pole or
    domain problem on ``X``) and the interval gradient ``G`` of ``g_k`` on ``X`` is
    finite: the **monotonicity reduction** -- coordinates in which ``s*g_k`` is proven
    monotone are fixed at the maximising end, giving a reduced box ``X_r`` that
@@ -30,8 +36,11 @@ An item is *settled* once its bound is ``<= max(S_k (1 + rtol), S_k + atol)``; i
 is then folded into a running maximum ``D_k`` so that the final bound
 ``U_k = max(D_k, bounds of all unsettled items)`` is the maximum over every leaf of a
 partition of the box. Unsettled items are bisected along the coordinate with the largest
-``|G_j| * width_j`` (or the largest relative width without usable gradient), many items
-per iteration.
+``|G_j| * width_j`` (the smear rule); without a usable gradient, along the coordinate with
+the largest smear of the first guard (a square-root argument, a denominator, ...) whose
+enclosure fails on the box (:class:`~rnmpct_cli.certify.guards.DomainGuards`), else the
+largest relative width; many items per iteration. An output whose bound stays infinite
+names the first failing tape instruction on such a leaf (``failures``).
 """
 
 from __future__ import annotations
@@ -46,8 +55,10 @@ import numpy.typing as npt
 from scipy import optimize
 
 from ..design.pointwise import PointTape
+from .affine import AffineEvaluator
 from .bnb import Batch, Budget, Search, bisect, branch_and_bound
-from .interval import IntervalEvaluator
+from .guards import DomainGuards, EnclosureFailure, first_failure
+from .interval import IntervalEvaluator, IntervalResult
 from .rounding import mig
 
 __all__ = ["AbsSupBound", "certified_abs_sup"]
@@ -60,6 +71,8 @@ _INF = math.inf
 _MV_SLACK = 1.0 + 1e-10  # covers the rounding of a d-term sum of nonnegative terms
 _MAX_BATCH = 16384  # items split per iteration (2x as many children evaluated)
 _MAX_VERTICES = 4096
+_NATURAL_SHARE = 10  # the natural-forms search gets at most 1/10 of the box budget
+_NATURAL_PER_ROOT = 500  # and at most this many boxes per root item
 
 
 def _readonly(a: npt.NDArray[np.generic]) -> npt.NDArray[np.generic]:
@@ -94,6 +107,10 @@ class AbsSupBound:
         Relative tolerance that was requested.
     atol : float
         Absolute tolerance that was requested.
+    failures : tuple of EnclosureFailure or None
+        Length K (or empty): for an output whose ``upper`` is ``inf``, the first tape
+        instruction of ``g_k`` whose enclosure fails on a leaf box with an infinite bound
+        (:func:`~rnmpct_cli.certify.guards.first_failure`); None for the others.
     """
 
     upper: FloatArray
@@ -105,6 +122,7 @@ class AbsSupBound:
     seconds: float
     rtol: float
     atol: float = field(default=0.0)
+    failures: tuple[EnclosureFailure | None, ...] = field(default=())
 
     @property
     def gap(self) -> FloatArray:
@@ -135,6 +153,9 @@ class _Output:
     with_grad: IntervalEvaluator
     smooth: bool
     num: ca.Function  # numeric z -> (g_k, grad g_k)
+    guards: DomainGuards  # guards of the tape of [g_k; grad g_k]
+    affine: AffineEvaluator  # affine ∩ natural enclosures of [g_k; grad g_k]
+    f_val: ca.Function  # z -> g_k
 
 
 def _as_sx(fun: ca.Function) -> ca.Function:
@@ -180,6 +201,8 @@ class _Search:
         self.best = np.zeros(m)  # proven lower bounds S
         self.best_z = np.tile(0.5 * (lo + hi), (m, 1))
         self.n_boxes = 0
+        self.inf_box: dict[int, tuple[FloatArray, FloatArray]] = {}  # a leaf with bound inf
+        self.affine = False  # whether boxes the natural forms do not settle get affine forms
         scale = hi - lo
         self.scale = np.where(scale > 0.0, scale, 1.0)
 
@@ -228,9 +251,31 @@ class _Search:
             Shape (n,): coordinate to bisect next, -1 if no coordinate can be bisected.
         """
         out = self.outputs[j]
+        res = out.with_grad.evaluate_flat_detailed(blo, bhi)
+        bound, split_dim = self._bound(out, j, blo, bhi, sense, res)
+        # boxes the natural enclosures do not settle: again with affine forms, which keep
+        # the dependency (each of their enclosures lies inside the natural one)
+        redo = ~(bound <= self.threshold()[j])
+        if self.affine and redo.any():
+            aff = out.affine.evaluate_flat_detailed(blo[redo], bhi[redo])
+            b2, s2 = self._bound(out, j, blo[redo], bhi[redo], sense[redo], aff)
+            bound[redo] = np.minimum(bound[redo], b2)
+            split_dim[redo] = s2
+        return bound, split_dim
+
+    def _bound(
+        self,
+        out: _Output,
+        j: int,
+        blo: FloatArray,
+        bhi: FloatArray,
+        sense: FloatArray,
+        res: IntervalResult,
+    ) -> tuple[FloatArray, IntArray]:
+        """:meth:`bound_items` from the enclosures ``res`` of ``[g_j; grad g_j]`` on the
+        boxes (natural or affine)."""
         n = blo.shape[0]
         pos = sense > 0.0
-        res = out.with_grad.evaluate_flat_detailed(blo, bhi)
         glo, ghi = res.lo[:, 0], res.hi[:, 0]
         bad = res.domain[:, 0]
         nat = np.where(pos, ghi, -glo)
@@ -282,6 +327,11 @@ class _Search:
         split_dim = np.where(
             has_grad, np.argmax(score_grad, axis=1), np.argmax(score_rel, axis=1)
         ).astype(np.intp)
+        # no usable gradient: bisect the coordinate that drives the first failing guard
+        need = ~has_grad & splittable.any(axis=1)
+        if need.any():
+            gd = out.guards.split_dims(blo[need], bhi[need], splittable[need])
+            split_dim[need] = np.where(gd >= 0, gd, split_dim[need])
         # -1: the box cannot be bisected any more (floating-point resolution reached)
         split_dim = np.where(splittable.any(axis=1), split_dim, -1)
         return bound, split_dim
@@ -307,14 +357,18 @@ def _build_outputs(fun: ca.Function, d: int) -> tuple[list[_Output], list[int], 
         f_val = ca.Function(f"g{k}", [zf], [e])
         f_grad = ca.Function(f"dg{k}", [zf], [ca.vertcat(e, grad)])
         value = IntervalEvaluator(f_val)
+        with_grad = IntervalEvaluator(f_grad)
         outputs.append(
             _Output(
                 k=k,
                 expr=e,
                 value=value,
-                with_grad=IntervalEvaluator(f_grad),
+                with_grad=with_grad,
                 smooth=not value.has_discontinuities(),
                 num=ca.Function(f"ng{k}", [zf], [e, grad]),
+                guards=DomainGuards(f_grad),
+                affine=AffineEvaluator(with_grad),
+                f_val=f_val,
             )
         )
     return outputs, sorted(zero), k_total, zf
@@ -407,7 +461,10 @@ def certified_abs_sup(
         Output ``k`` is converged when ``U_k <= max(S_k (1 + rtol), S_k + atol)``.
     max_boxes : int
         Budget of box enclosures evaluated by the branch and bound; one enclosure is one
-        (box, output, sign) item (the search counts work, never seconds). The sampling,
+        (box, output, sign) item (the search counts work, never seconds). A first search
+        with natural forms gets a tenth of it, at most 500 boxes per root item; the
+        outputs it leaves unsettled are searched again with affine forms (item 2 of the
+        module docstring) on the rest. The sampling,
         the local maximisation and the ``2 x (number of nonzero outputs)`` root items
         always run, so a zero budget still gives sound (root-box) bounds.
     n_samples : int
@@ -456,7 +513,20 @@ def certified_abs_sup(
         for j in range(m):
             _local_max(search, j, starts[j])
 
-    upper_active, unsettled = _branch_and_bound(search, Budget(max_boxes, reserve=2))
+    # natural forms first (cheap); the outputs they leave unsettled within a tenth of the
+    # budget (at most 500 boxes per root item) are searched again, with affine forms on
+    # every box the natural ones do not settle, with the rest of the budget (the lower
+    # bounds found so far are kept; both searches give sound bounds, the smaller is taken)
+    first = min(max_boxes // _NATURAL_SHARE, _NATURAL_PER_ROOT * 2 * m)
+    upper_active, unsettled = _branch_and_bound(search, Budget(first, reserve=2), np.arange(m))
+    redo = np.flatnonzero(~(upper_active <= search.threshold()))
+    left = max_boxes - search.n_boxes
+    if redo.size and left > 2 * redo.size:
+        search.affine = True
+        for j in redo:
+            search.inf_box.pop(int(j), None)
+        again, unsettled = _branch_and_bound(search, Budget(left, reserve=2), redo)
+        upper_active[redo] = np.minimum(upper_active[redo], again[redo])
 
     upper = np.zeros(k_total)
     lower = np.zeros(k_total)
@@ -472,6 +542,10 @@ def certified_abs_sup(
     for k in zero_k:
         upper[k] = 0.0
         lower[k] = 0.0
+    failures: list[EnclosureFailure | None] = [None] * k_total
+    for j, o in enumerate(outputs):
+        if not math.isfinite(upper[o.k]) and j in search.inf_box:
+            failures[o.k] = first_failure(o.f_val, *search.inf_box[j])
     return AbsSupBound(
         upper=_readonly(upper),
         lower=_readonly(lower),
@@ -482,6 +556,7 @@ def certified_abs_sup(
         seconds=time.perf_counter() - t0,
         rtol=rtol,
         atol=atol,
+        failures=tuple(failures),
     )
 
 
@@ -507,11 +582,12 @@ class _Bounded(Batch):
     dim: IntArray
 
 
-def _branch_and_bound(search: _Search, budget: Budget) -> tuple[FloatArray, int]:
-    """Run the search; returns the sound upper bounds (m,) of ``sup |g_j|`` and the items
-    left unsettled when the budget was spent.
+def _branch_and_bound(search: _Search, budget: Budget, active: IntArray) -> tuple[FloatArray, int]:
+    """Run the search over the outputs ``active``; returns the sound upper bounds (m,) of
+    ``sup |g_j|`` (``0`` for the outputs not searched) and the items left unsettled when
+    the budget was spent.
 
-    Root items: every output, both signs. An item is settled once its bound is below the
+    Root items: every active output, both signs. An item is settled once its bound is below the
     current threshold of its output (:meth:`_Search.threshold`, which rises as lower
     bounds are proven, so the whole work list is re-checked each round) or it cannot be
     bisected; up to ``_MAX_BATCH`` items per round (and no more than the box budget
@@ -520,11 +596,12 @@ def _branch_and_bound(search: _Search, budget: Budget) -> tuple[FloatArray, int]
     m = len(search.outputs)
     if m == 0:
         return np.zeros(0), 0
+    na = active.size
     roots = _Items(
-        np.tile(search.lo, (2 * m, 1)),
-        np.tile(search.hi, (2 * m, 1)),
-        np.repeat(np.arange(m), 2),
-        np.tile(np.array([1.0, -1.0]), m),
+        np.tile(search.lo, (2 * na, 1)),
+        np.tile(search.hi, (2 * na, 1)),
+        np.repeat(active, 2),
+        np.tile(np.array([1.0, -1.0]), na),
     )
 
     def bound(it: _Items) -> _Bounded:
@@ -535,6 +612,8 @@ def _branch_and_bound(search: _Search, budget: Budget) -> tuple[FloatArray, int]
         return (it.u <= search.threshold()[it.k]) | (it.dim < 0)
 
     def fold(dropped: FloatArray, it: _Bounded) -> FloatArray:
+        for i in np.flatnonzero(~np.isfinite(it.u)):
+            search.inf_box.setdefault(int(it.k[i]), (it.lo[i].copy(), it.hi[i].copy()))
         out = dropped.copy()
         np.maximum.at(out, it.k, it.u)
         return out

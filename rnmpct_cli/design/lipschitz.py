@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import itertools
 import time
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
@@ -29,6 +30,9 @@ from ..model.plant import Plant
 from ..model.spec import LipschitzOptions
 from .pointwise import PointTape
 from .types import LipschitzTables
+
+if TYPE_CHECKING:
+    from ..certify.guards import EnclosureFailure
 
 CHUNK = 100_000
 
@@ -300,42 +304,67 @@ def sampled_abs_max(
     return best, arg, counts
 
 
-def unbounded_entries(plant: Plant, upper: np.ndarray, lower: np.ndarray, boxes: int) -> None:
-    """Refuse a certified table with an unbounded entry, naming it.
+def unbounded_entries(
+    plant: Plant,
+    upper: np.ndarray,
+    lower: np.ndarray,
+    boxes: int,
+    failures: tuple[EnclosureFailure | None, ...] = (),
+) -> None:
+    """Refuse a certified table with an unbounded entry, naming it and the sub-expression.
 
     Parameters
     ----------
     plant : Plant
-        Its variable names label the entries.
+        Its variable names label the entries and the box coordinates.
     upper : (n, n+m+r) array
         Certified upper bounds (structural zeros 0).
     lower : (n, n+m+r) array
         Sampled lower bounds.
     boxes : int
         Boxes the branch and bound spent.
+    failures : tuple of EnclosureFailure or None
+        Per entry, in the column-major order of :func:`jacobian_blocks` (``k = col·n +
+        row``): the first tape instruction whose enclosure failed on a leaf box with an
+        infinite bound (:attr:`~rnmpct_cli.certify.AbsSupBound.failures`); may be empty.
 
     Raises
     ------
     DesignError
-        ``LIPSCHITZ_UNBOUNDED`` when some entry is not finite: the interval enclosures of
-        that Jacobian entry did not converge over the box (typically the dependency of a
-        rational law through the integrator stages), with its sampled value and the way out.
+        ``LIPSCHITZ_UNBOUNDED`` when some entry is not finite: the entry (table, row and
+        column names), its sampled value, the sub-expression whose enclosure fails (a
+        square root of an interval reaching below 0, a denominator interval containing 0,
+        ...) with its enclosure and the box where it does, and the way out.
     """
     bad = np.argwhere(~np.isfinite(upper))
     if bad.size == 0:
         return
     spec = plant.spec
     rows = [v.name for v in spec.states]
-    cols = rows + [v.name for v in spec.inputs] + [v.name for v in spec.perturbations]
+    names = rows + [v.name for v in spec.inputs] + [v.name for v in spec.perturbations]
     table = ["L_x"] * spec.n + ["L_v"] * spec.m + ["L_w"] * spec.r
     i, j = (int(v) for v in bad[0])
+    k = j * spec.n + i
+    fail = failures[k] if k < len(failures) else None
+    sampled = (
+        f"sampled maximum {lower[i, j]:.4g}" if np.isfinite(lower[i, j]) else "no finite sample"
+    )
+    if fail is None:
+        where = "its interval enclosures are not finite on part of the box"
+    else:
+        box = ", ".join(
+            f"{nm} in [{a:.4g}, {b:.4g}]"
+            for nm, a, b in zip(names, fail.box_lo, fail.box_hi, strict=True)
+        )
+        where = f"on the box {box}: {fail.describe(names)}"
     raise DesignError(
         f"design.lipschitz.method: certified: {len(bad)} of {upper.size} entries stay "
-        f"unbounded after {boxes} boxes, e.g. {table[j]}[{rows[i]}, {cols[j]}] (the entry "
-        f"d f_{rows[i]} / d {cols[j]}; sampled maximum {lower[i, j]:.4g}): the interval "
-        "enclosures of the discretised map do not converge on this box (a rate law whose "
-        "variables occur several times, through the integrator stages); use method: sampled "
-        "(a sampled maximum with the stated margin), or fewer integrator stages per box",
+        f"unbounded after {boxes} boxes, e.g. {table[j]}[{rows[i]}, {names[j]}] (the entry "
+        f"d f_{rows[i]} / d {names[j]}; {sampled}); {where}. A pole or a domain boundary "
+        "that the discretised map reaches inside X x U x W (often an integrator stage "
+        "leaving the domain: more dynamics.substeps), or a box too wide for the budget "
+        "(design.lipschitz.max_boxes); use method: sampled (a sampled maximum with the "
+        "stated margin) only if the map is smooth on the box",
         DesignFailure.LIPSCHITZ_UNBOUNDED,
     )
 
@@ -378,12 +407,18 @@ def compute_lipschitz(
     if method == "certified":
         from ..certify import certified_abs_sup
 
-        res = certified_abs_sup(fun, lo, hi, rtol=opts.margin if opts.margin > 0 else 0.01)
+        res = certified_abs_sup(
+            fun,
+            lo,
+            hi,
+            rtol=opts.margin if opts.margin > 0 else 0.01,
+            max_boxes=opts.max_boxes,
+        )
         upper = entry_table(res.upper, n)
         lower = np.maximum(lower, entry_table(res.lower, n))
         converged = np.asarray(res.converged).reshape(-1, n).T
         boxes = int(res.n_boxes)
-        unbounded_entries(plant, np.where(zero, 0.0, upper), lower, boxes)
+        unbounded_entries(plant, np.where(zero, 0.0, upper), lower, boxes, res.failures)
     else:
         upper = lower * (1.0 + opts.margin)
     upper = np.where(zero, 0.0, upper)

@@ -131,6 +131,7 @@ class LipschitzOptions:
     seed: int = 0
     margin: float = 0.01
     local_starts: int = 3
+    max_boxes: int = 2_000_000
 
 
 @dataclass(frozen=True, eq=False)
@@ -459,6 +460,12 @@ SPEC_FIELDS: tuple[SpecField, ...] = (
         "integer >= 0",
         "Local maximisations per table entry from its best samples.",
         default=_default(LipschitzOptions.local_starts),
+    ),
+    SpecField(
+        "design.lipschitz.max_boxes",
+        "integer >= 0",
+        "Box budget of the certified branch and bound (boxes, never seconds).",
+        default=_default(LipschitzOptions.max_boxes),
     ),
     SpecField("design.terminal", "mapping", "Algorithm alg:terminal_ingredients."),
     SpecField(
@@ -1194,6 +1201,7 @@ def _lipschitz_options(ln: _Node) -> LipschitzOptions:
         seed=_opt(ln, "seed", d.seed, lambda c: c.integer(minimum=0)),
         margin=_opt(ln, "margin", d.margin, lambda c: c.number(nonneg=True)),
         local_starts=_opt(ln, "local_starts", d.local_starts, lambda c: c.integer(minimum=0)),
+        max_boxes=_opt(ln, "max_boxes", d.max_boxes, lambda c: c.integer(minimum=0)),
     )
 
 

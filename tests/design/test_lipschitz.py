@@ -121,3 +121,72 @@ def test_an_unbounded_certified_entry_is_refused_by_name(plant) -> None:
     assert f"1 of {upper.size} entries stay unbounded after 123 boxes" in msg
     assert f"L_v[{s.states[1].name}, {s.inputs[0].name}]" in msg and "sampled maximum 0.5" in msg
     assert "inf" not in msg and "nan" not in msg
+
+
+# ---- certified tables that converge on smooth plants; a true pole refused by name ----
+
+DATA = __import__("pathlib").Path(__file__).parents[1] / "data"
+
+
+def _plant(name: str):
+    from rnmpct_cli.model.plant import build_plant
+    from rnmpct_cli.model.spec import load_spec
+
+    return build_plant(load_spec(DATA / f"{name}.yaml"))
+
+
+def _dense_grid_max(plant, K: np.ndarray, per_axis: int) -> np.ndarray:
+    """Brute force: central differences of the discretised map on a dense grid of the box
+    (its vertices included, 1e-6 inside so that the differences stay in the box)."""
+    lo, hi = domain_box(plant)
+    axes = [np.linspace(a + 1e-6, b - 1e-6, per_axis) for a, b in zip(lo, hi, strict=True)]
+    Z = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, lo.size)
+    return _fd_blocks(plant, K, Z)
+
+
+@pytest.fixture(scope="module", params=["monod_chemostat", "sqrt_tanks"])
+def smooth_case(request):
+    plant = _plant(request.param)
+    K = np.zeros((plant.m, plant.n))
+    tables = compute_lipschitz(plant, K, plant.spec.design.lipschitz)
+    return request.param, plant, K, tables
+
+
+def test_certified_tables_of_smooth_plants_are_finite_and_within_1_percent(smooth_case) -> None:
+    """A Monod law (pole -K_s outside the box) and square-root outflows (levels down to
+    0.5 cm), both through the RK4 stages: every certified entry is finite, bounds the
+    brute-force grid maximum and is within 1 % of it."""
+    name, plant, K, tables = smooth_case
+    grid = _dense_grid_max(plant, K, 22 if plant.n + plant.m + plant.r == 4 else 12)
+    upper = tables.upper
+    assert np.all(np.isfinite(upper)), name
+    assert np.all(tables.certified_converged | tables.structural_zero), name
+    assert np.all(upper >= grid - 1e-7), (name, upper - grid)
+    big = grid > 1e-3
+    assert np.all(upper[big] <= 1.01 * grid[big] * (1 + 2e-3)), (name, upper / grid)
+
+
+def test_certified_tables_are_the_same_on_a_second_run(smooth_case) -> None:
+    name, plant, K, tables = smooth_case
+    if name != "sqrt_tanks":
+        pytest.skip("one plant is enough (the search is deterministic)")
+    again = compute_lipschitz(plant, K, plant.spec.design.lipschitz)
+    assert np.array_equal(again.upper, tables.upper)
+    assert again.certified_boxes == tables.certified_boxes
+
+
+def test_a_true_pole_inside_the_box_is_refused_naming_entry_and_subexpression() -> None:
+    """``u / (x - 1)`` with x in [0, 2]: no budget makes the table finite; the error names
+    the entry and the division whose denominator interval contains 0."""
+    from rnmpct_cli.errors import DesignError, DesignFailure
+
+    plant = _plant("pole_inside")
+    K = np.zeros((plant.m, plant.n))
+    with pytest.raises(DesignError) as info:
+        compute_lipschitz(plant, K, plant.spec.design.lipschitz)
+    assert info.value.reason is DesignFailure.LIPSCHITZ_UNBOUNDED
+    msg = str(info.value)
+    assert "after 20000 boxes" in msg and "L_x[x, x]" in msg
+    assert "reaches the pole of division" in msg or "reaches the pole of 1/x" in msg
+    assert "-1)" in msg and "on the box x in [" in msg
+    assert "nan" not in msg and "inf" not in msg
