@@ -153,9 +153,17 @@ class _Output:
     with_grad: IntervalEvaluator
     smooth: bool
     num: ca.Function  # numeric z -> (g_k, grad g_k)
-    guards: DomainGuards  # guards of the tape of [g_k; grad g_k]
     affine: AffineEvaluator  # affine ∩ natural enclosures of [g_k; grad g_k]
     f_val: ca.Function  # z -> g_k
+    f_grad: ca.Function  # z -> [g_k; grad g_k]
+    _guards: DomainGuards | None = None
+
+    @property
+    def guards(self) -> DomainGuards:
+        """The guards of the tape of ``[g_k; grad g_k]`` (built when first needed)."""
+        if self._guards is None:
+            self._guards = DomainGuards(self.f_grad)
+        return self._guards
 
 
 def _as_sx(fun: ca.Function) -> ca.Function:
@@ -366,9 +374,9 @@ def _build_outputs(fun: ca.Function, d: int) -> tuple[list[_Output], list[int], 
                 with_grad=with_grad,
                 smooth=not value.has_discontinuities(),
                 num=ca.Function(f"ng{k}", [zf], [e, grad]),
-                guards=DomainGuards(f_grad),
                 affine=AffineEvaluator(with_grad),
                 f_val=f_val,
+                f_grad=f_grad,
             )
         )
     return outputs, sorted(zero), k_total, zf
