@@ -35,9 +35,11 @@ from .admissibility import (
     admissibility_expressions,
     certify_admissibility,
 )
+from .affine import AffineEvaluator
 from .branch_and_bound import AbsSupBound, certified_abs_sup
 from .design_certificate import ConditionResult, TerminalCertificate, certify_design
 from .functions import TerminalFunctions
+from .guards import EnclosureFailure, FailureKind, first_failure
 from .implicit import ImplicitSteadyState, SteadyStateBoxes
 from .interval import Interval, IntervalDomainError, IntervalEvaluator, UnsupportedOperationError
 from .level import certified_level
@@ -65,8 +67,11 @@ __all__ = [
     "NO_CLOSED_FORM",
     "AbsSupBound",
     "AdmissibilityCertificate",
+    "AffineEvaluator",
     "ConditionResult",
     "DirectionalCertificate",
+    "EnclosureFailure",
+    "FailureKind",
     "ImplicitSteadyState",
     "Interval",
     "IntervalDomainError",
@@ -93,6 +98,7 @@ __all__ = [
     "certify_terminal",
     "decrease_margin",
     "directional_affordable",
+    "first_failure",
     "invariance_margin",
     "remainder_bound",
     "remainder_eta",
