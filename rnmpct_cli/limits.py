@@ -58,6 +58,7 @@ LIMITS: tuple[Limit, ...] = (
     Limit("design.lipschitz.random", 50_000_000, "n (n+m+r) Jacobian values per sample"),
     Limit("design.lipschitz.local_starts", 100, "n (n+m+r) local maximisations per start"),
     Limit("design.lipschitz.seed", _BIG_SEED, "a 63-bit seed"),
+    Limit("design.lipschitz.max_boxes", 10**9, "boxes of the certified branch and bound"),
     Limit("design.terminal.lmi_grid", 51, "lmi_grid^p linearisations, two LMIs each"),
     Limit("design.terminal.check_grid", 1001, "check_grid^p residual evaluations"),
     Limit("design.terminal.rho_samples", 10_000_000, "rejection sampling of Y_t"),
