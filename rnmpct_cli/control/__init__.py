@@ -9,12 +9,14 @@ wrapped call), :mod:`.jit` (in-place calls, compilation to C), :mod:`.controller
 """
 
 from .controller import TrackingMPC
+from .fallback import SampleDeadline
 from .projection import project_to_polytope
 from .types import FALLBACK_STATUSES, ControllerOptions, SolveStatus, StepResult
 
 __all__ = [
     "FALLBACK_STATUSES",
     "ControllerOptions",
+    "SampleDeadline",
     "SolveStatus",
     "StepResult",
     "TrackingMPC",

@@ -38,7 +38,7 @@ import numpy as np
 from ..design.types import Design, require
 from ..model.plant import Plant, build_plant, steady_state
 from .check import PlanChecker, build_check
-from .fallback import Plan, shifted_corrections
+from .fallback import Plan, SampleDeadline, shifted_corrections
 from .jit import BackgroundCompile, CompileState, InPlace, quiet_stdout
 from .layout import OcpLayout, shift_stages
 from .ocp import OcpData, build_nlp
@@ -513,7 +513,46 @@ class TrackingMPC:
 
     # ------------------------------------------------------------------ the step
 
-    def step(self, x: np.ndarray, y_t: np.ndarray, *, budget: float | None = None) -> StepResult:
+    def fallback_input(self, x: np.ndarray, y_t: np.ndarray) -> np.ndarray | None:
+        """The input the shifted plan of Lemma 1 would apply at ``x`` now, without changing
+        the controller (None before the first plan or for an invalid ``x`` / ``y_t``).
+
+        What a loop applies at once when a solve overruns its deadline
+        (:class:`~rnmpct_cli.control.fallback.SampleDeadline`); the step then returns the
+        same input with status FALLBACK_DEADLINE.
+
+        Parameters
+        ----------
+        x : (n,) measured state.
+        y_t : (p,) target.
+
+        Returns
+        -------
+        (m,) array or None
+        """
+        if self._plan is None:
+            return None
+        x, y_t, problem = self._checked_input(x, y_t)
+        if problem:
+            return None
+        return self._shifted(x, y_t)[1]
+
+    def _shifted(self, x: np.ndarray, y_t: np.ndarray) -> tuple[np.ndarray, np.ndarray, object]:
+        """``(v, u, check)`` of the shifted plan of Lemma 1 at ``x`` (pure)."""
+        p = self._plan
+        v = shifted_corrections(p)
+        chk = self._checker.evaluate(x, v, p.y_s, p.x_s, p.u_s, y_t)
+        u = chk.u0 if np.isfinite(chk.u0).all() else p.u_s  # prediction left the domain
+        return v, np.clip(u, self.data.u_min, self.data.u_max), chk
+
+    def step(
+        self,
+        x: np.ndarray,
+        y_t: np.ndarray,
+        *,
+        budget: float | None = None,
+        deadline: SampleDeadline | None = None,
+    ) -> StepResult:
         """Solve P_Np(x, y_t) and return the input to apply (never raises on any ``x`` or
         ``y_t``, never returns NaN).
 
@@ -531,6 +570,10 @@ class TrackingMPC:
             exactly as for a failed solve. Without a previous plan (first sample after
             :meth:`reset`) a late point is applied as SOLVED: there is no certified
             alternative. A late step always has ``solve_time > budget``.
+        deadline : SampleDeadline, optional
+            Shared with a loop that applied :meth:`fallback_input` when the deadline
+            passed before the solve returned (:meth:`SampleDeadline.expire`): the point is
+            then discarded as late whatever its solve time.
 
         Returns
         -------
@@ -565,6 +608,8 @@ class TrackingMPC:
         else:
             sol, reason, iters, dt, msg = self._solve(x, y_t)
             late = budget is not None and dt > budget
+            if deadline is not None and deadline.settle():
+                late = True
             if late and sol.ok and self._plan is not None:
                 sol, reason = None, SolveStatus.FALLBACK_DEADLINE
                 msg = (
@@ -626,8 +671,7 @@ class TrackingMPC:
     ) -> StepResult:
         """Lemma 1: ``(v_1, …, v_{N−1}, u_s(y_s))``, same ``y_s``, prediction from the new x."""
         p = self._plan
-        v = shifted_corrections(p)
-        chk = self._checker.evaluate(x, v, p.y_s, p.x_s, p.u_s, y_t)
+        v, u, chk = self._shifted(x, y_t)
         xp = chk.x_pred
         new = Plan(v, p.y_s.copy(), p.x_s.copy(), p.u_s.copy(), xp)
         self._plan = new
@@ -635,9 +679,8 @@ class TrackingMPC:
             self._z = self.layout.pack(v, xp[1:], new.y_s, new.x_s, new.u_s)
             if self.options.shift_warm_start:
                 self.layout.shift_duals(self._lam_x, self._lam_g)
-        u = chk.u0 if np.isfinite(chk.u0).all() else p.u_s  # prediction left the domain
         return StepResult(
-            u=np.clip(u, self.data.u_min, self.data.u_max),
+            u=u,
             y_s=new.y_s.copy(),
             x_s=new.x_s.copy(),
             u_s=new.u_s.copy(),

@@ -12,6 +12,7 @@ measured ``x``; it becomes the previous plan of the next sample.
 
 from __future__ import annotations
 
+import threading
 from typing import NamedTuple
 
 import numpy as np
@@ -49,4 +50,34 @@ def shifted_corrections(plan: Plan) -> np.ndarray:
     return np.vstack([plan.v[1:], plan.u_s[None, :]])
 
 
-__all__ = ["Plan", "shifted_corrections"]
+class SampleDeadline:
+    """The race between one sample's solve and its deadline, decided once, under a lock.
+
+    A loop that must apply an input by a deadline runs :meth:`TrackingMPC.step` in a worker
+    thread with this object and, when the deadline passes first, calls :meth:`expire` and
+    applies :meth:`TrackingMPC.fallback_input` at once; the step calls :meth:`settle` when
+    its solve returns. Whichever comes first decides: an expired step discards its point
+    and applies the same shifted plan of Lemma 1 (status FALLBACK_DEADLINE), so the input
+    the plant got and the controller's plan agree.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._expired: bool | None = None
+
+    def expire(self) -> bool:
+        """The deadline has passed: True when it came before the solve returned."""
+        with self._lock:
+            if self._expired is None:
+                self._expired = True
+            return self._expired
+
+    def settle(self) -> bool:
+        """The solve has returned: True when the deadline had expired before."""
+        with self._lock:
+            if self._expired is None:
+                self._expired = False
+            return self._expired
+
+
+__all__ = ["Plan", "SampleDeadline", "shifted_corrections"]

@@ -18,12 +18,14 @@ import logging
 import math
 import signal
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..control.controller import TrackingMPC
+from ..control.fallback import SampleDeadline
 from ..control.types import SolveStatus, StepResult
 from ..design.types import Design
 from ._extra import require_asyncua
@@ -187,6 +189,10 @@ class _Loop:
         self.lost_in_a_row = 0
         self.message = ""
         self.pending = RuntimeEvent.NONE
+        # solves run in one worker thread (CasADi releases the GIL while it solves), so
+        # the loop can write the fallback at the deadline; early_input is that fallback
+        self.worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rnmpct-solve")
+        self.early_input: np.ndarray | None = None
         spec = design.spec
         self.n, self.m, self.p = spec.n, spec.m, spec.p
         self.h = controller.plant.h
@@ -244,7 +250,37 @@ class _Loop:
 
     # ------------------------------------------------------------------ one sample
 
-    def decide(self, x_raw: list, yt_raw: list) -> tuple[StepResult, np.ndarray, np.ndarray, int]:
+    async def decide_and_write(self, k: int, x_raw: list, yt_raw: list) -> tuple:
+        """:meth:`decide` for sample ``k``, then write its input. With a solve budget the
+        solve runs in the worker thread; when the budget passes first, the shifted plan of
+        Lemma 1 (:meth:`TrackingMPC.fallback_input`) is written at once, and the step,
+        sharing the :class:`~rnmpct_cli.control.fallback.SampleDeadline`, returns that same
+        input (FALLBACK_DEADLINE) when its solve ends. Returns ``decide``'s tuple."""
+        budget = self.monitor.budget
+        if budget is None:
+            out = self.decide(x_raw, yt_raw)
+            await self.session.write(out[0].u, k)
+            return out
+        deadline = SampleDeadline()
+        self.early_input = None  # decide sets this sample's fallback before it solves
+        loop = asyncio.get_running_loop()
+        job = loop.run_in_executor(self.worker, self.decide, x_raw, yt_raw, deadline)
+        try:
+            out = await asyncio.wait_for(asyncio.shield(job), budget)
+        except TimeoutError:
+            early = self.early_input
+            if early is not None and deadline.expire():
+                await self.session.write(early, k)
+                out = await job
+                res, x, y_t, events = out
+                return res, x, y_t, int(events | RuntimeEvent.DEADLINE_MISSED)
+            out = await job
+        await self.session.write(out[0].u, k)
+        return out
+
+    def decide(
+        self, x_raw: list, yt_raw: list, deadline: SampleDeadline | None = None
+    ) -> tuple[StepResult, np.ndarray, np.ndarray, int]:
         """The input of one sample by the policies: ``(result, x, y_t, events)`` (counted by
         :meth:`count` once the input is written)."""
         m = self.map
@@ -265,7 +301,8 @@ class _Loop:
                 events |= RuntimeEvent.BAD_STATE
                 self.message = f"bad state ({bad_x})"
             return self._hold(x, y_t, self.message), x, y_t, int(events)
-        res = self.ctrl.step(x, y_t, budget=self.monitor.budget)
+        self.early_input = self.ctrl.fallback_input(x, y_t) if deadline is not None else None
+        res = self.ctrl.step(x, y_t, budget=self.monitor.budget, deadline=deadline)
         budget = self.monitor.budget
         if budget is not None and res.solve_time > budget:
             events |= RuntimeEvent.DEADLINE_MISSED
@@ -281,7 +318,7 @@ class _Loop:
         else:
             self.consecutive_bad = 0
         if events & RuntimeEvent.DEADLINE_MISSED:
-            self.monitor.record(solve_time)
+            self.monitor.miss()
             self.counts["deadline_misses"] = self.monitor.misses
 
     def _hold(self, x: np.ndarray, y_t: np.ndarray, why: str) -> StepResult:
@@ -317,8 +354,7 @@ class _Loop:
                 return StopReason.SIGNAL
             try:
                 k, x_raw, yt_raw = await self.next_sample()
-                res, x, y_t, events = self.decide(x_raw, yt_raw)
-                await self.session.write(res.u, k)
+                res, x, y_t, events = await self.decide_and_write(k, x_raw, yt_raw)
             except errors as exc:
                 self.message = f"connection lost: {_describe(exc)}"
                 self.notify(self.message)
@@ -452,6 +488,7 @@ def run_opcua(
             return StopReason.SIGNAL
         finally:
             await state.session.disconnect()
+            state.worker.shutdown(wait=True)
             for sig in handled:
                 loop.remove_signal_handler(sig)
 

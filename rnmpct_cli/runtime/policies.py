@@ -173,6 +173,10 @@ class DeadlineMonitor:
         """Seconds the solve may take (None: no limit), passed to ``TrackingMPC.step``."""
         return None if np.isinf(self.fraction) else self.fraction * self.period
 
+    def miss(self) -> None:
+        """Count one sample whose input was not its solve's (the deadline passed first)."""
+        self.misses += 1
+
     def record(self, solve_time: float) -> bool:
         """Count one sample; True when its solve overran the budget.
 

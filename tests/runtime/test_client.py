@@ -383,3 +383,56 @@ def test_cli_errors_and_refused_connection(capsys, tmp_path) -> None:
     assert code == 3 and "stopped: cannot connect" in err and "reconnecting in 0.05 s" in err
     runs, attrs = _read(out)
     assert attrs["stop_reason"] == "connection_lost" and runs[0].u.shape == (0, 2)
+
+
+def test_the_fallback_is_written_at_the_deadline_before_the_solve_returns(
+    case, served, tmp_path, monkeypatch
+) -> None:
+    """Solves held until the plant has received an input: once there is a plan, the loop
+    writes the shifted plan of Lemma 1 when the budget passes, while the solve still runs;
+    the step then returns that same input (FALLBACK_DEADLINE). Ordering, not timing: a solve
+    is released by the write (or, if the loop never writes early, after 30 s: a failure)."""
+    from rnmpct_cli.runtime import client as rc
+
+    design, plant = case.design, case.plant
+    ctrl = TrackingMPC(design, plant)
+    released = threading.Event()
+    waits: list[bool] = []
+    solve = ctrl._solve
+
+    def held(x, y_t):
+        released.clear()
+        out = solve(x, y_t)
+        if ctrl._plan is not None:
+            waits.append(released.wait(timeout=30.0))
+        return out
+
+    monkeypatch.setattr(ctrl, "_solve", held)
+    written: list[np.ndarray] = []
+    write = rc._Session.write
+
+    async def recording(self, u, k):
+        written.append(np.array(u, dtype=float))
+        await write(self, u, k)
+        released.set()
+
+    monkeypatch.setattr(rc._Session, "write", recording)
+    out = tmp_path / "held.h5"
+    res = run_opcua(
+        design, fresh(served, case), out, steps=12, time_scale=SCALE, controller=ctrl,
+        policy=RuntimePolicy(budget_fraction=4.0),  # 60 ms: the solves before a plan fit
+    )  # fmt: skip
+    run = _read(out)[0][0]
+    solved = run.status == int(SolveStatus.SOLVED)
+    assert solved.sum() == 1  # the first plan (after the infeasible starts)
+    k0 = int(np.argmax(solved))
+    later = run.u.shape[0] - k0 - 1
+    assert later >= 3 and len(waits) == later
+    assert all(waits)  # every held solve was released by its sample's write
+    assert (run.status[k0 + 1 :] == SolveStatus.FALLBACK_DEADLINE).all()
+    assert res.deadline_misses == later
+    np.testing.assert_array_equal(np.array(written), run.u)  # one write per sample: the log's
+    ref = TrackingMPC(design, plant)
+    for k in range(run.u.shape[0]):
+        step = ref.step(run.x[k], run.y_t[k], budget=0.0)
+        assert np.allclose(step.u, run.u[k], rtol=0, atol=1e-12)
