@@ -214,13 +214,7 @@ class TerminalFunctions:
         lam, mu : numpy.ndarray
             Shape (N,) each.
         """
-        n = self.n
-        Mv, Sv = self.ms_numeric(ys.T)
-        M = np.asarray(Mv, dtype=float).T.reshape(-1, n, n).transpose(0, 2, 1)
-        S = np.asarray(Sv, dtype=float).T.reshape(-1, n, n).transpose(0, 2, 1)
-        lam = np.linalg.norm(M, 2, axis=(1, 2)) ** 2
-        mu = np.linalg.eigvalsh(0.5 * (S + np.transpose(S, (0, 2, 1))))[:, 0]
-        return lam, mu
+        return lambda_mu_points(*self.ms_numeric(ys.T), self.n)
 
 
 @dataclass(frozen=True, eq=False)
@@ -264,4 +258,14 @@ def weyl_lambda_mu(
     Sc, Sr = mid_rad(Slo, Shi)
     lam = up(up(norm2_up(Mc) + norm2_up(Mr)) ** 2)
     mu = down(lam_min_dn(Sc) - norm2_up(Sr))
+    return lam, mu
+
+
+def lambda_mu_points(Mv: ca.DM, Sv: ca.DM, n: int) -> tuple[FloatArray, FloatArray]:
+    """Floating-point ``‖M‖₂²`` and ``λ_min(S)`` (N,) each, from the mapped outputs
+    ``vec M``, ``vec S`` (n², N) of N points (samples: not certified)."""
+    M = np.asarray(Mv, dtype=float).T.reshape(-1, n, n).transpose(0, 2, 1)
+    S = np.asarray(Sv, dtype=float).T.reshape(-1, n, n).transpose(0, 2, 1)
+    lam = np.linalg.norm(M, 2, axis=(1, 2)) ** 2
+    mu = np.linalg.eigvalsh(0.5 * (S + np.transpose(S, (0, 2, 1))))[:, 0]
     return lam, mu

@@ -29,9 +29,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..model.plant import Plant, steady_state
+from ..model.plant import Plant, steady_state, steady_state_equations
 from .forms import MeanValue
-from .functions import interval_ms, weyl_lambda_mu
+from .functions import TerminalFunctions, interval_ms, lambda_mu_points, weyl_lambda_mu
 from .interval import IntervalEvaluator
 from .rounding import (
     INF,
@@ -92,23 +92,14 @@ class ImplicitSteadyState:
         spec = plant.spec
         self.plant = plant
         self.n, self.m, self.p = plant.n, plant.m, plant.p
-        nz = plant.n + plant.m
-        self.nz = nz
-        z = ca.vertcat(plant.x, plant.u)
-        y = ca.SX.sym("y", plant.p)
-        dx = 0.5 * (spec.x_max - spec.x_min)
-        sp = spec.design.setpoints
-        dy = np.maximum(
-            0.5 * (sp.region_max - sp.region_min),
-            1e-12 * np.maximum(np.abs(sp.region_max), np.abs(sp.region_min)) + 1e-300,
-        )
-        f0 = ca.substitute(plant.f_expr, plant.w, ca.DM.zeros(plant.r))
-        h = plant.h_expr
-        G = ca.vertcat((f0 - plant.x) / ca.DM(dx), (h - y) / ca.DM(dy))
-        J = ca.densify(ca.jacobian(G, z))
+        self.nz = plant.n + plant.m
+        # the scaled equations the Newton method of the design solves
+        eqs = steady_state_equations(plant)
+        z, y = ca.SX.sym("z", self.nz), ca.SX.sym("y", plant.p)
+        G, J = eqs(z, y)
         self._G = IntervalEvaluator(ca.Function("ss_G", [z, y], [ca.densify(G)]))
-        self._J = MeanValue(J, z)  # natural ∩ mean-value: converges as Z shrinks
-        self._Jnum = ca.Function("ss_Jnum", [z], [J])
+        self._J = MeanValue(ca.densify(J), z)  # natural ∩ mean-value: converges as Z shrinks
+        self._eqs = eqs
         self.scale = np.concatenate(
             [
                 np.maximum(np.abs(spec.x_min), np.abs(spec.x_max)),
@@ -208,8 +199,8 @@ class ImplicitSteadyState:
             zc = np.asarray(centre, dtype=float).reshape(N, k).copy()
         okc = np.isfinite(zc).all(axis=1)
         zc = np.where(okc[:, None], zc, 0.0)
-        Jc = np.asarray(self._Jnum.map(N)(zc.T), dtype=float).T.reshape(N, k, k)
-        Jc = Jc.transpose(0, 2, 1)
+        _, Jv = self._eqs.map(N)(zc.T, yc.T)
+        Jc = np.asarray(Jv.full(), dtype=float).reshape(k, N, k).transpose(1, 0, 2)
         C = np.zeros((N, k, k))
         for i in np.flatnonzero(okc):
             try:
@@ -322,12 +313,36 @@ class ImplicitMatrices:
     def numeric_lambda_mu(self, ys: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Floating-point ``‖M‖₂²`` and ``λ_min(S)`` at the numerical steady states of
         ``ys`` (N, p) (samples: not certified); (N,) each."""
-        n, N = self.n, len(ys)
         st = steady_state(self.plant, ys)
         z = np.hstack([st.x, st.u])
-        Mv, Sv = self.numeric.map(N)(z.T)
-        M = np.asarray(Mv, dtype=float).T.reshape(-1, n, n).transpose(0, 2, 1)
-        S = np.asarray(Sv, dtype=float).T.reshape(-1, n, n).transpose(0, 2, 1)
-        lam = np.linalg.norm(M, 2, axis=(1, 2)) ** 2
-        mu = np.linalg.eigvalsh(0.5 * (S + np.transpose(S, (0, 2, 1))))[:, 0]
+        lam, mu = lambda_mu_points(*self.numeric.map(len(ys))(z.T), self.n)
         return np.where(st.ok, lam, np.nan), np.where(st.ok, mu, np.nan)
+
+
+def terminal_matrices(
+    plant: Plant, K: FloatArray, P: FloatArray, Q: FloatArray
+) -> TerminalFunctions | ImplicitMatrices | None:
+    """The enclosures of ``M``, ``S`` over y-boxes for one ``(plant, K, P, Q)``: through the
+    closed form (:class:`~.functions.TerminalFunctions`) when the plant has one, else over
+    the Krawczyk enclosures (:class:`ImplicitMatrices`); None without either (``p != m``).
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant.
+    K : numpy.ndarray
+        Shape (m, n): the gain.
+    P : numpy.ndarray
+        Shape (n, n): the terminal weight.
+    Q : numpy.ndarray
+        Shape (n, n): the weight of the decrease.
+
+    Returns
+    -------
+    TerminalFunctions or ImplicitMatrices or None
+    """
+    if plant.closed_form is not None:
+        return TerminalFunctions(plant, K, P, Q)
+    if plant.p == plant.m:
+        return ImplicitMatrices(plant, K, P, Q)
+    return None

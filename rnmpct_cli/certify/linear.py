@@ -26,7 +26,7 @@ from .bnb import (
     pruner,
 )
 from .functions import TerminalFunctions
-from .implicit import ImplicitMatrices
+from .implicit import ImplicitMatrices, terminal_matrices
 from .rounding import BoolArray, FloatArray, IntArray
 
 
@@ -168,14 +168,10 @@ def certify_linear(
         ``None`` without a closed-form steady state when ``p != m``.
     """
     t0 = time.perf_counter()
-    fns = functions
+    g = design.gain
+    fns = functions or terminal_matrices(plant, g.K, g.P, design.spec.Q)
     if fns is None:
-        if plant.closed_form is not None:
-            fns = TerminalFunctions.for_design(design, plant)
-        elif plant.p == plant.m:
-            fns = ImplicitMatrices(plant, design.gain.K, design.gain.P, design.spec.Q)
-        else:
-            return None
+        return None
     poly = design.setpoints.polytope
     ys = poly.interior_samples(n_samples, seed=seed)
     lam_s, mu_s = fns.numeric_lambda_mu(ys)

@@ -328,13 +328,25 @@ def steady_state(plant: Plant, ys: np.ndarray, *, tol: float = 1e-10) -> SteadyS
     return _newton_steady_state(plant, ys, tol=tol)
 
 
-def _newton_function(plant: Plant) -> ca.Function:
+def steady_state_equations(plant: Plant) -> ca.Function:
     """``(z, y) ↦ (F, ∂F/∂z)`` of the scaled steady-state equations.
 
     ``z = (x, u)``; ``F = ((f(x,u,0) − x) / d_x, (h(x,u) − y) / d_y)`` with ``d_x`` the
     half-widths of X and ``d_y`` those of the candidate setpoint region (at least 1e-12 of
     its magnitude): every equation is O(1) on the box, so the residual tolerance and the
-    line search are relative, whatever the units (Newton's step itself is invariant)."""
+    line search are relative, whatever the units (Newton's step itself is invariant). The
+    Krawczyk enclosures of :mod:`rnmpct_cli.certify.implicit` use the same equations.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant.
+
+    Returns
+    -------
+    casadi.Function
+        ``(z (n+m,), y (p,)) ↦ (F (n+p,), ∂F/∂z (n+p, n+m))``.
+    """
     spec = plant.spec
     z = ca.vertcat(plant.x, plant.u)
     y = ca.SX.sym("y", plant.p)
@@ -422,7 +434,7 @@ def _newton_steady_state(plant: Plant, ys: np.ndarray, *, tol: float) -> SteadyS
     """
     spec = plant.spec
     n, m, N = plant.n, plant.m, ys.shape[0]
-    fun = _newton_function(plant)
+    fun = steady_state_equations(plant)
     starts = newton_starts(spec)
     nz = n + m
     Zs = np.tile(starts[0], (N, 1))
@@ -486,7 +498,7 @@ def equilibrium_branches(plant: Plant, y: np.ndarray, count: int = 64) -> np.nda
     starts = np.vstack([newton_starts(spec, count), newton_starts(spec, count, spread=3.0)])
     nz = plant.n + plant.m
     Y = np.tile(np.asarray(y, dtype=float), (starts.shape[0], 1))
-    z, ok = _damped_newton(_newton_function(plant), starts, Y, nz, 1e-10)
+    z, ok = _damped_newton(steady_state_equations(plant), starts, Y, nz, 1e-10)
     z = z[ok]
     half = 0.5 * np.concatenate([spec.x_max - spec.x_min, spec.u_max - spec.u_min])
     out: list[np.ndarray] = []

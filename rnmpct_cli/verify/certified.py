@@ -19,7 +19,6 @@ from .._format import number_text as num
 from ..certify import (
     MAX_BOXES,
     NO_CLOSED_FORM,
-    TerminalFunctions,
     certified_abs_sup,
     certified_level,
     certified_steady_state_lipschitz,
@@ -28,7 +27,7 @@ from ..certify import (
     certify_linear,
     certify_steady_state_jacobian,
 )
-from ..certify.implicit import ImplicitMatrices
+from ..certify.implicit import terminal_matrices
 from ..design.lipschitz import domain_box, entry_table, jacobian_blocks
 from ..design.types import Design, terminal_inflation
 from ..model.plant import Plant
@@ -233,14 +232,9 @@ def lmi_certified(design: Design, plant: Plant, old: tuple[Check, Check]) -> lis
         The two replacements, in the order of ``old``.
     """
     spec, g = design.spec, design.gain
-    Qk = spec.Q + g.K.T @ spec.R @ g.K
-    if plant.closed_form is not None:
-        fns: TerminalFunctions | ImplicitMatrices = TerminalFunctions(plant, g.K, g.P, Qk)
-    elif plant.p == plant.m:
-        fns = ImplicitMatrices(plant, g.K, g.P, Qk)
-    else:
-        why = "no closed-form steady state and p != m"
-        return [not_certified(c, why) for c in old]
+    fns = terminal_matrices(plant, g.K, g.P, spec.Q + g.K.T @ spec.R @ g.K)
+    if fns is None:
+        return [not_certified(c, "no closed-form steady state and p != m") for c in old]
     lin = certify_linear(design, plant, functions=fns)
     assert lin is not None
     margins = (
