@@ -187,7 +187,8 @@ class DeadlineMonitor:
         """
         budget = self.budget
         missed = budget is not None and solve_time > budget
-        self.misses += int(missed)
+        if missed:
+            self.miss()
         return missed
 
 

@@ -288,16 +288,6 @@ def test_sigint_stops_the_loop_cleanly(case, served, ctrl, tmp_path) -> None:
     assert_same_run(runs[0], sim, upto=min(res.samples, STEPS))
 
 
-def _server_proc(port: int, scale: float):
-    proc = rnmpct(
-        "plant-server", str(ARTIFACT), "--port", str(port), "--time-scale", str(scale),
-        "--setpoints", SCHEDULE, "--w", ",".join(str(v) for v in W), wait=False,
-    )  # fmt: skip
-    line = proc.stdout.readline()
-    assert line.startswith("serving opc.tcp://127.0.0.1"), (line, proc.poll())
-    return proc
-
-
 def test_killed_server_reconnect_then_stop(case, tmp_path) -> None:
     """Both processes real. SIGKILL of the plant server: the controller backs off and
     reconnects to a new server on the same port (counted, flagged at its next sample, from
