@@ -254,6 +254,23 @@ def _legends(axes: Sequence[plt.Axes]) -> None:
             ax.legend(fontsize=7, **_LEGEND)
 
 
+def _time_panels(count: int, height: float) -> tuple[Figure, list[plt.Axes]]:
+    """A figure of ``count`` stacked axes sharing the time axis, ``height`` inches each."""
+    fig, axes = plt.subplots(count, 1, figsize=(8, height * count), sharex=True, squeeze=False)
+    return fig, list(axes[:, 0])
+
+
+def _finish_time_panels(
+    fig: Figure, axs: list[plt.Axes], runs: Sequence, Ts: float, tlabel: str, title: str
+) -> Figure:
+    """Shade the non-SOLVED samples, place the legends, label time and title the figure."""
+    _shade_statuses(axs, runs, Ts)
+    _legends(axs)
+    axs[-1].set_xlabel(tlabel)
+    fig.suptitle(title)
+    return fig
+
+
 def _output_states(design: Design) -> dict[int, int]:
     """State index -> output index for outputs that are plain states (``expr: h1``)."""
     names = [v.name for v in design.spec.states]
@@ -476,8 +493,7 @@ def figure_states(design: Design, runs: Sequence) -> Figure:
     spec, tb = design.spec, design.tubes
     N = tb.horizon
     Ts, tlabel = time_axis(spec)
-    fig, axes = plt.subplots(spec.n, 1, figsize=(8, 1.9 * spec.n), sharex=True, squeeze=False)
-    axs = list(axes[:, 0])
+    fig, axs = _time_panels(spec.n, 1.9)
     out_state = _output_states(design)
     for i, ax in enumerate(axs):
         for k, run in enumerate(runs):
@@ -492,11 +508,9 @@ def figure_states(design: Design, runs: Sequence) -> Figure:
         if i in out_state and runs:
             _targets_and_tracked(ax, runs, out_state[i], Ts)
         ax.set_ylabel(axis_label(spec.states[i].name, spec.states[i].unit))
-    _shade_statuses(axs, runs, Ts)
-    _legends(axs)
-    axs[-1].set_xlabel(tlabel)
-    fig.suptitle(f"{spec.name}: states of {len(runs)} run(s)")
-    return fig
+    return _finish_time_panels(
+        fig, axs, runs, Ts, tlabel, f"{spec.name}: states of {len(runs)} run(s)"
+    )
 
 
 def plot_states(design: Design, runs: Sequence, path: str | Path) -> Path:
@@ -539,8 +553,7 @@ def figure_inputs(design: Design, runs: Sequence) -> Figure:
     spec, tb = design.spec, design.tubes
     N = tb.horizon
     Ts, tlabel = time_axis(spec)
-    fig, axes = plt.subplots(spec.m, 1, figsize=(8, 2.0 * spec.m), sharex=True, squeeze=False)
-    axs = list(axes[:, 0])
+    fig, axs = _time_panels(spec.m, 2.0)
     for i, ax in enumerate(axs):
         for k, run in enumerate(runs):
             _step(
@@ -553,11 +566,9 @@ def figure_inputs(design: Design, runs: Sequence) -> Figure:
             )
         _bounds(ax, spec.u_min[i], spec.u_max[i], tb.u_lo[N, i], tb.u_hi[N, i], N)
         ax.set_ylabel(axis_label(spec.inputs[i].name, spec.inputs[i].unit))
-    _shade_statuses(axs, runs, Ts)
-    _legends(axs)
-    axs[-1].set_xlabel(tlabel)
-    fig.suptitle(f"{spec.name}: inputs of {len(runs)} run(s)")
-    return fig
+    return _finish_time_panels(
+        fig, axs, runs, Ts, tlabel, f"{spec.name}: inputs of {len(runs)} run(s)"
+    )
 
 
 def plot_inputs(design: Design, runs: Sequence, path: str | Path) -> Path:
@@ -596,8 +607,7 @@ def figure_outputs(design: Design, runs: Sequence) -> Figure:
     """
     spec = design.spec
     Ts, tlabel = time_axis(spec)
-    fig, axes = plt.subplots(spec.p, 1, figsize=(8, 2.0 * spec.p), sharex=True, squeeze=False)
-    axs = list(axes[:, 0])
+    fig, axs = _time_panels(spec.p, 2.0)
     for j, ax in enumerate(axs):
         for k, run in enumerate(runs):
             ax.plot(
@@ -610,11 +620,9 @@ def figure_outputs(design: Design, runs: Sequence) -> Figure:
         if runs:
             _targets_and_tracked(ax, runs, j, Ts)
         ax.set_ylabel(axis_label(spec.outputs[j].name, spec.outputs[j].unit))
-    _shade_statuses(axs, runs, Ts)
-    _legends(axs)
-    axs[-1].set_xlabel(tlabel)
-    fig.suptitle(f"{spec.name}: outputs of {len(runs)} run(s)")
-    return fig
+    return _finish_time_panels(
+        fig, axs, runs, Ts, tlabel, f"{spec.name}: outputs of {len(runs)} run(s)"
+    )
 
 
 def plot_outputs(design: Design, runs: Sequence, path: str | Path) -> Path:
