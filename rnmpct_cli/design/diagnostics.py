@@ -182,7 +182,11 @@ def diagnose(design: Design, plant: Plant, shrink: float | None = None) -> Diagn
             ),
         )
     zmin = zeta_threshold(spec, A, B) if t.K is None else nan
-    advice = _zeta_advice(zmin, lqr_contraction(spec, A, B), t.lmi_slack) if t.K is None else []
+    if t.K is None:
+        lqr = lqr_contraction(spec, A, B) if np.isnan(zmin) else float("nan")
+        advice = _zeta_advice(zmin, lqr, t.lmi_slack)
+    else:
+        advice = []
     binding = np.zeros((0, spec.p))
     logdet_full = logdet_shrunk = zeta_eff = rho_low = nan
     if design.gain is not None:
