@@ -22,8 +22,11 @@ and falls back on the shifted plan of Lemma 1; :func:`simulate` and :func:`run_s
 the closed loop; :func:`read_results` gives :class:`Results` (``to_pandas()``,
 ``to_xarray()``), :func:`export_results` CSV, Parquet or NetCDF; :func:`run_opcua` runs
 the controller on a plant behind OPC UA (``rnmpct run``) and :class:`PlantServer` serves a
-spec's plant as one (``rnmpct plant-server``). ``docs/method.md`` maps every equation to the
-function implementing it.
+spec's plant as one (``rnmpct plant-server``). :func:`design_all` and
+:func:`run_verification` take an :class:`Executor`: by default their batches run in this
+process; :func:`connect_scheduler` gives one that runs them on a dask.distributed cluster,
+with the same results. ``docs/method.md`` maps every equation to the function implementing
+it.
 """
 
 from ._version import __version__
@@ -50,8 +53,10 @@ from .errors import (
     ResourceError,
     ResultsError,
     RnmpctError,
+    SchedulerError,
     SpecError,
 )
+from .executor import DaskExecutor, Executor, LocalExecutor, connect_scheduler
 from .io import diff_artifacts, load_design, save_design
 from .limits import LIMITS, check_memory, design_memory, simulate_memory
 from .model import (
@@ -96,10 +101,13 @@ __all__ = [
     "Capacity",
     "Check",
     "ControllerOptions",
+    "DaskExecutor",
     "Design",
     "DesignError",
     "DesignFailure",
     "Evidence",
+    "Executor",
+    "LocalExecutor",
     "MissingDependencyError",
     "Plant",
     "PlantServer",
@@ -113,6 +121,7 @@ __all__ = [
     "RunSummary",
     "RuntimePolicy",
     "Scenario",
+    "SchedulerError",
     "SolveStatus",
     "SpecError",
     "StepResult",
@@ -123,6 +132,7 @@ __all__ = [
     "certified_level",
     "certify_design",
     "check_memory",
+    "connect_scheduler",
     "constant_w_scenarios",
     "design_all",
     "design_and_verify",

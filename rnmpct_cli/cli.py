@@ -67,6 +67,16 @@ MemOpt = Annotated[
     ),
 ]
 
+SchedOpt = Annotated[
+    str | None,
+    typer.Option(
+        help="dask.distributed scheduler address (e.g. tcp://127.0.0.1:8786): evaluate the "
+        "batches of the branch and bound and of the Lipschitz sampling on that cluster (its "
+        "workers need rnmpct; the result is the same as without).",
+        show_default=False,
+    ),
+]
+
 
 def _version(value: bool) -> None:
     if value:
@@ -185,14 +195,19 @@ def design_lipschitz(
     method: Annotated[str | None, typer.Option(help="sampled | certified")] = None,
     max_waits: WaitOpt = None,
     max_memory: MemOpt = None,
+    scheduler: SchedOpt = None,
 ) -> None:
     """Component-wise Lipschitz constants L_x, L_v, L_w under u = K x + c (needs K)."""
     from .design import step_lipschitz
+    from .executor import open_executor
 
     def go() -> None:
-        with _load_for_step(spec, output, max_waits, max_memory) as (_, plant, d):
+        with (
+            _load_for_step(spec, output, max_waits, max_memory) as (_, plant, d),
+            open_executor(scheduler) as ex,
+        ):
             with out.status("sampling the Jacobian blocks over X x U x W ..."):
-                d = step_lipschitz(d, plant, method)
+                d = step_lipschitz(d, plant, method, executor=ex)
             _print_lipschitz(d)
             _save(output, d)
 
@@ -260,10 +275,12 @@ def design_all_cmd(
     ] = False,
     max_waits: WaitOpt = None,
     max_memory: MemOpt = None,
+    scheduler: SchedOpt = None,
 ) -> None:
     """The whole pipeline with the appendix's iteration (another ζ, a smaller candidate
     region, a longer horizon when a check fails), then verification. Exit 1 when a check
     fails (the artifact is still written, for inspection)."""
+    from .executor import open_executor
     from .model.plant import build_plant
     from .model.spec import load_spec
     from .verify import Evidence, design_and_verify, run_verification
@@ -282,6 +299,7 @@ def design_all_cmd(
         s = load_spec(spec)
         _check_memory(design_memory(s), max_memory)
         stack.enter_context(_writing(output, max_waits))
+        ex = stack.enter_context(open_executor(scheduler))
         with out.status("designing ...") as status:
 
             def report(msg: str) -> None:
@@ -289,7 +307,7 @@ def design_all_cmd(
                 status.update(msg.strip()[:80])
 
             try:
-                d, _log = design_and_verify(s, report=report, max_tries=max_tries)
+                d, _log = design_and_verify(s, report=report, max_tries=max_tries, executor=ex)
             except DesignError:
                 err.print(
                     Text(f"`rnmpct design diagnose {spec}` finds the largest scale s* of the "
@@ -299,7 +317,7 @@ def design_all_cmd(
         _save(output, d)
         plant = build_plant(s)
         with out.status("verifying ...") as status:
-            v = run_verification(d, plant, certify=certify, progress=status.update)
+            v = run_verification(d, plant, certify=certify, progress=status.update, executor=ex)
         _warn_not_certified(v)
         code = _print_checks(v)
         n_sampled = v.evidence_counts[Evidence.SAMPLED]
@@ -414,6 +432,7 @@ def verify(
         ),
     ] = 5_000_000,
     max_waits: WaitOpt = None,
+    scheduler: SchedOpt = None,
 ) -> None:
     """Check every numerically checkable assumption of the paper; exit 1 if any fails.
 
@@ -424,6 +443,7 @@ def verify(
     """
     from datetime import UTC, datetime
 
+    from .executor import open_executor
     from .io.artifact import file_sha256, load_design
     from .io.atomic import atomic_path
     from .verify import render_report, run_verification
@@ -436,9 +456,14 @@ def verify(
         if report is not None:
             check_output(report, "--report", not_same_as=(artifact, *([spec] if spec else [])))
         d = load_design(artifact, spec)
-        with out.status("verifying ...") as status:
+        with open_executor(scheduler) as ex, out.status("verifying ...") as status:
             v = run_verification(
-                d, certify=certify, strict=strict, max_boxes=max_boxes, progress=status.update
+                d,
+                certify=certify,
+                strict=strict,
+                max_boxes=max_boxes,
+                progress=status.update,
+                executor=ex,
             )
         if report is not None:
             with _writing(report, max_waits, "--report"), atomic_path(report) as tmp:

@@ -47,6 +47,11 @@ class MissingDependencyError(RnmpctError):
     """An optional package (an extra such as ``rnmpct[export]``) is not installed."""
 
 
+class SchedulerError(RnmpctError):
+    """A dask.distributed scheduler address (``--scheduler``) that is malformed or where no
+    scheduler answers."""
+
+
 class DesignFailure(Enum):
     """Why a design step (or a whole try of the design iteration) failed.
 

@@ -176,11 +176,12 @@ ALLOWED = {
     "_version": set(),
     "_format": set(),
     "limits": {"errors"},  # a leaf beside errors.py: the maxima of the size options
+    "executor": {"errors"},  # a leaf beside errors.py: where batches of evaluations run
     "model": {"errors", "_format", "limits"},
     "sets": {"errors", "_format"},
-    "design": {"errors", "_format", "model", "sets"},
-    "certify": {"errors", "_format", "model", "sets", "design"},
-    "verify": {"errors", "_format", "_version", "model", "sets", "design", "certify"},
+    "design": {"errors", "_format", "model", "sets", "executor"},
+    "certify": {"errors", "_format", "model", "sets", "design", "executor"},
+    "verify": {"errors", "_format", "_version", "model", "sets", "design", "certify", "executor"},
     "control": {"errors", "_format", "model", "sets", "design"},
     "io": {"errors", "_format", "_version", "model", "sets", "design"},
     "sim": {"errors", "_format", "_version", "model", "sets", "design", "control", "io"},

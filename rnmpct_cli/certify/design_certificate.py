@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 from .._format import number_text as num
 from ..design.types import Design, terminal_inflation
+from ..executor import Executor
 from ..model.plant import Plant
 from ..sets.ellipsoid import rho_omega as omega_level
 from ..sets.ellipsoid import support_widths
@@ -372,6 +373,7 @@ def certify_design(
     max_trials: int = MAX_TRIALS,
     tol: float = 1e-3,
     search_level: bool = True,
+    executor: Executor | None = None,
 ) -> TerminalCertificate:
     """Certify Y_t (Assumption 9) and the terminal ingredients (Assumptions 7.2, 7.3, 7.5
     and eq. (rnmpct_lyap_ineq)) of a design, for every ``y_s ∈ Y_t``.
@@ -404,6 +406,9 @@ def certify_design(
     search_level : bool
         Also search the largest certified ρ (:func:`certified_level`); ``rho_certified``
         is ``nan`` otherwise.
+    executor : Executor, optional
+        Where the directional branch and bound bounds its boxes
+        (:mod:`rnmpct_cli.executor`; default: in this process); the result is the same.
 
     Returns
     -------
@@ -423,7 +428,13 @@ def certify_design(
     if an.room_ok and not (an.inv_a >= 0 and an.dec_a >= 0):
         # the analytic certificate does not hold: the directional branch and bound
         here = certify_terminal(
-            design, plant, rho, linear=an.linear, max_boxes=max_boxes, functions=an.fns
+            design,
+            plant,
+            rho,
+            linear=an.linear,
+            max_boxes=max_boxes,
+            functions=an.fns,
+            executor=executor,
         )
         assert here is not None
         runs.append(here)
@@ -437,7 +448,7 @@ def certify_design(
             rho_cert = rho
         else:
             rho_cert, more = level_search(
-                design, plant, an.adm, an.linear, an.fns, max_boxes, max_trials
+                design, plant, an.adm, an.linear, an.fns, max_boxes, max_trials, executor=executor
             )
             runs.extend(more)
             if an.room_ok and inv_ok and dec_ok:

@@ -18,6 +18,7 @@ from typing import TypeVar
 
 import numpy as np
 
+from ..executor import Executor, LocalExecutor, Recipe
 from ..sets.ellipsoid import support_widths
 from ..sets.polytope import Polytope
 from .bnb import inside_polytope
@@ -934,6 +935,30 @@ def _threaded(run: Callable[[int, int], R], spans: Sequence[tuple[int, int]]) ->
     return [run(a, b) for a, b in spans]
 
 
+@dataclass(frozen=True, eq=False)
+class _Span:
+    """One piece of :func:`parallel_box_bounds` for an executor: the level's scalars and
+    polytope (its functions are the executor's object) and a span of the items."""
+
+    poly: Polytope
+    s: float
+    kappa2: float
+    r0: float
+    R2: float
+    ylo: FloatArray
+    yhi: FloatArray
+    zlo: FloatArray
+    zhi: FloatArray
+    vc_max: FloatArray
+    vh_max: FloatArray
+
+
+def _span_bounds(fns: TerminalFunctions, sp: _Span) -> BoxBounds:
+    """:func:`box_bounds` of one :class:`_Span` with the functions ``fns``."""
+    lv = Level(fns, sp.poly, sp.s, sp.kappa2, sp.r0, sp.R2)
+    return box_bounds(lv, sp.ylo, sp.yhi, sp.zlo, sp.zhi, (sp.vc_max, sp.vh_max))
+
+
 def parallel_box_bounds(
     lv: Level,
     ylo: FloatArray,
@@ -941,20 +966,27 @@ def parallel_box_bounds(
     zlo: FloatArray,
     zhi: FloatArray,
     vmax: tuple[FloatArray, FloatArray],
+    executor: Executor | None = None,
+    recipe: Recipe[TerminalFunctions] | None = None,
 ) -> BoxBounds:
-    """:func:`box_bounds` on chunks of the items (N,) in threads (from 2048 items on);
-    results concatenated in order."""
+    """:func:`box_bounds` on chunks of the items (N,), results concatenated in order: in
+    threads of this process (from 2048 items on), or, with a remote ``executor``, as
+    ``executor.parts`` tasks whose workers build ``lv.fns`` from ``recipe``. Each item is
+    bounded on its own, so the bounds do not depend on the chunks nor where they ran."""
     N = ylo.shape[0]
-    if _THREADS <= 1 or N < 2048:
-        return box_bounds(lv, ylo, yhi, zlo, zhi, vmax)
-    cuts = np.linspace(0, N, _THREADS + 1).astype(int)
-
-    def run(a: int, b: int) -> BoxBounds:
-        sl = slice(a, b)
-        vm = (vmax[0][sl], vmax[1][sl])
-        return box_bounds(lv, ylo[sl], yhi[sl], zlo[sl], zhi[sl], vm)
-
-    res = _threaded(run, [(int(cuts[i]), int(cuts[i + 1])) for i in range(_THREADS)])
+    if executor is None or not executor.remote:
+        if _THREADS <= 1 or N < 2048:
+            return box_bounds(lv, ylo, yhi, zlo, zhi, vmax)
+        executor, parts = LocalExecutor(_THREADS), _THREADS
+    else:
+        parts = max(1, min(executor.parts, N))
+    cuts = np.linspace(0, N, parts + 1).astype(int)
+    head = (lv.poly, lv.s, lv.kappa2, lv.r0, lv.R2)
+    spans = [
+        _Span(*head, *(v[a:b] for v in (ylo, yhi, zlo, zhi, vmax[0], vmax[1])))
+        for a, b in itertools.pairwise(cuts)
+    ]
+    res = executor.map(_span_bounds, lv.fns, recipe, spans)
     return BoxBounds(
         *(np.concatenate([getattr(r, f.name) for r in res]) for f in fields(BoxBounds))
     )

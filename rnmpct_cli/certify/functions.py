@@ -18,7 +18,9 @@ import casadi as ca
 import numpy as np
 
 from ..design.types import Design
-from ..model.plant import Plant
+from ..executor import fingerprint
+from ..model.plant import Plant, build_plant
+from ..model.spec import PlantSpec
 from .forms import Expansion, MeanValue, Taylor2
 from .interval import IntervalEvaluator
 from .rounding import (
@@ -34,6 +36,56 @@ from .rounding import (
     up,
 )
 from .steady_state import NO_CLOSED_FORM, steady_state_expressions
+
+
+@dataclass(frozen=True, eq=False)
+class TerminalRecipe:
+    """What a worker of a cluster needs to build the :class:`TerminalFunctions` of a design
+    (a :class:`~rnmpct_cli.executor.Recipe`): the plant is built anew from the spec.
+
+    Attributes
+    ----------
+    spec : PlantSpec
+        The plant spec (``build_plant(spec)``; its ``Q`` is the state weight).
+    K : numpy.ndarray
+        Shape (m, n): the gain.
+    P : numpy.ndarray
+        Shape (n, n): the terminal weight.
+    """
+
+    spec: PlantSpec
+    K: FloatArray
+    P: FloatArray
+
+    @classmethod
+    def for_design(cls, design: Design) -> TerminalRecipe:
+        """The recipe of :meth:`TerminalFunctions.for_design` for ``design``.
+
+        Parameters
+        ----------
+        design : Design
+            Needs ``gain``.
+
+        Returns
+        -------
+        TerminalRecipe
+        """
+        assert design.gain is not None
+        return cls(design.spec, np.asarray(design.gain.K), np.asarray(design.gain.P))
+
+    @functools.cached_property
+    def key(self) -> str:
+        """Hash of the spec, K and P."""
+        return fingerprint(self.spec, self.K, self.P)
+
+    def build(self) -> TerminalFunctions:
+        """``TerminalFunctions(build_plant(spec), K, P, spec.Q)``.
+
+        Returns
+        -------
+        TerminalFunctions
+        """
+        return TerminalFunctions(build_plant(self.spec), self.K, self.P, self.spec.Q)
 
 
 class TerminalFunctions:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 
 from ..design.types import Design, terminal_inflation
+from ..executor import Executor
 from ..model.plant import Plant
 from .admissibility import AdmissibilityCertificate, certify_admissibility, room_cap
 from .functions import TerminalFunctions
@@ -37,6 +38,7 @@ def level_search(
     max_trials: int = MAX_TRIALS,
     factor: float = 0.9,
     bisections: int = 3,
+    executor: Executor | None = None,
 ) -> tuple[float, list[DirectionalCertificate]]:
     """Scan ρ down from the room cap by ``factor`` until Ass. 7.5 and eq. (rnmpct_lyap_ineq)
     are certified, then bisect (in log ρ) towards the last failure; at most ``max_trials``
@@ -62,6 +64,9 @@ def level_search(
         Ratio of two levels of the scan.
     bisections : int
         Bisection steps after the scan.
+    executor : Executor, optional
+        Where the directional branch and bound bounds its boxes
+        (:mod:`rnmpct_cli.executor`; default: in this process); the result is the same.
 
     Returns
     -------
@@ -77,7 +82,13 @@ def level_search(
 
     def attempt(level: float) -> bool:
         cert = certify_terminal(
-            design, plant, level, linear=linear, max_boxes=max_boxes, functions=fns
+            design,
+            plant,
+            level,
+            linear=linear,
+            max_boxes=max_boxes,
+            functions=fns,
+            executor=executor,
         )
         assert cert is not None
         runs.append(cert)
@@ -114,6 +125,7 @@ def certified_level(
     max_boxes: int = MAX_BOXES,
     max_trials: int = MAX_TRIALS,
     tol: float = 1e-3,
+    executor: Executor | None = None,
 ) -> float:
     """The largest ρ at which Ass. 7.2, 7.3 (certified room over Y_t), 7.5 and
     eq. (rnmpct_lyap_ineq) are all certified for every ``y_s ∈ Y_t``; ``0.0`` if none.
@@ -136,6 +148,9 @@ def certified_level(
         Trials of the level search (scan and bisection).
     tol : float
         Relative tolerance of the admissibility bounds against their sampled values.
+    executor : Executor, optional
+        Where the directional branch and bound bounds its boxes
+        (:mod:`rnmpct_cli.executor`; default: in this process); the result is the same.
 
     Returns
     -------
@@ -150,5 +165,5 @@ def certified_level(
     fns = TerminalFunctions.for_design(design, plant)
     linear = certify_linear(design, plant, functions=fns)
     assert linear is not None
-    rho, _ = level_search(design, plant, adm, linear, fns, max_boxes, max_trials)
+    rho, _ = level_search(design, plant, adm, linear, fns, max_boxes, max_trials, executor=executor)
     return rho

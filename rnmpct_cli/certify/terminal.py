@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..design.types import Design, terminal_inflation
+from ..executor import Executor, Recipe
 from ..model.plant import Plant
 from ..sets.ellipsoid import rho_omega as omega_level
 from ..sets.ellipsoid import support_widths
@@ -41,7 +42,7 @@ from .bnb import (
     outside_polytope,
 )
 from .directional import Level, ball_beta, parallel_box_bounds, split_vertices, vertex_values
-from .functions import TerminalFunctions
+from .functions import TerminalFunctions, TerminalRecipe
 from .linear import LinearCertificate, certify_linear
 from .remainder import certify_remainder, decrease_margin
 from .rounding import INF, REL_SAFETY, BoolArray, FloatArray, IntArray, sqnorm_dn, sqnorm_up, up
@@ -269,6 +270,8 @@ class _Directional:
     lv: Level
     batch: int
     yscale: FloatArray  # (p,) widths of the bounding box of Y_t
+    executor: Executor | None = None  # where the boxes are bounded (None: here)
+    recipe: Recipe[TerminalFunctions] | None = None  # lv.fns for a remote executor
 
     @property
     def thr_c(self) -> float:
@@ -284,7 +287,7 @@ class _Directional:
         lo, hi = f.lo, f.hi
         ylo, yhi, zlo, zhi = lo[:, :p], hi[:, :p], lo[:, p:], hi[:, p:]
         vm = (f.vc.max(axis=1), f.vh.max(axis=1))
-        bb = parallel_box_bounds(self.lv, ylo, yhi, zlo, zhi, vm)
+        bb = parallel_box_bounds(self.lv, ylo, yhi, zlo, zhi, vm, self.executor, self.recipe)
         best_c = np.minimum(f.parent_c, bb.ub_c)
         best_d = np.minimum(f.parent_d, np.where(bb.inner, -INF, bb.ub_d))
         ok_c = best_c <= self.thr_c
@@ -324,14 +327,48 @@ class _Directional:
         stuck = acc.stuck or bool((it.settled & ~it.ok).any())
         return _Folded(worst_c, worst_d, refuted, stuck)
 
+    def _split_vertices(self, ch: _Item) -> tuple[FloatArray, FloatArray]:
+        ex = self.executor
+        if ex is None or not ex.remote:
+            return split_vertices(self.lv.fns, ch.lo, ch.hi, ch.dim, ch.vc, ch.vh, self.lv.s)
+        return _split_remote(self, ex, ch)
+
     def split(self, pool: _Item, _n: int) -> tuple[_Fresh, IntArray]:
         k = min(self.batch, len(pool))
         order = np.argsort(-pool.gap, kind="stable")
         ch = pool.take(order[:k])
-        vc, vh = split_vertices(self.lv.fns, ch.lo, ch.hi, ch.dim, ch.vc, ch.vh, self.lv.s)
+        vc, vh = self._split_vertices(ch)
         lo, hi = bisect(ch.lo, ch.hi, ch.dim)
         two = (np.concatenate([ch.best_c, ch.best_c]), np.concatenate([ch.best_d, ch.best_d]))
         return _Fresh(lo, hi, *two, vc, vh), order[k:]
+
+
+def _split_piece(
+    fns: TerminalFunctions,
+    item: tuple[FloatArray, FloatArray, IntArray, FloatArray, FloatArray, float],
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`split_vertices` of one span of boxes (a piece for an executor)."""
+    lo, hi, dim, vc, vh, s = item
+    return split_vertices(fns, lo, hi, dim, vc, vh, s)
+
+
+def _split_remote(d: _Directional, executor: Executor, ch: _Item) -> tuple[FloatArray, FloatArray]:
+    """:func:`split_vertices` of the boxes ``ch`` in spans on a remote executor, put back in
+    its order (all lower halves, then all upper halves); each box is evaluated on its own."""
+    N = len(ch)
+    cuts = np.linspace(0, N, max(1, min(executor.parts, N)) + 1).astype(int)
+    spans = list(itertools.pairwise(int(c) for c in cuts))
+    items = [
+        (ch.lo[a:b], ch.hi[a:b], ch.dim[a:b], ch.vc[a:b], ch.vh[a:b], d.lv.s) for a, b in spans
+    ]
+    res = executor.map(_split_piece, d.lv.fns, d.recipe, items)
+    halves = [(b - a, r) for (a, b), r in zip(spans, res, strict=True)]
+    out = []
+    for j in range(2):  # c, h
+        low = [r[j][:m] for m, r in halves]
+        high = [r[j][m:] for m, r in halves]
+        out.append(np.vstack(low + high))
+    return out[0], out[1]
 
 
 def _directional_bnb(
@@ -343,6 +380,8 @@ def _directional_bnb(
     budget: Budget,
     y_boxes: tuple[FloatArray, FloatArray] | None = None,
     batch: int = 8192,
+    executor: Executor | None = None,
+    recipe: Recipe[TerminalFunctions] | None = None,
 ) -> tuple[SearchResult[_Folded], bool]:
     """Branch and bound of the directional bounds at one level (``s = √ρ_Ω``,
     ``κ² = ρ/ρ_Ω``, inner radius ``r₀``).
@@ -355,7 +394,9 @@ def _directional_bnb(
     item keeps the best bound of its ancestors. Unsettled items are bisected (up to
     ``batch`` per round, the farthest from settled first, stable order) along the
     coordinate that contributes most to the bound. The search stops early when a box
-    centre in Y_t × ball violates a condition.
+    centre in Y_t × ball violates a condition. With a remote ``executor`` the boxes of
+    each round are bounded on its workers (which build ``fns`` from ``recipe``); every
+    decision stays here, so the result is the same.
 
     Returns
     -------
@@ -382,7 +423,7 @@ def _directional_bnb(
     roots = _Fresh(lo, hi, parent, parent.copy(), vc, vh)
     V = poly.vertices
     yscale = np.maximum(V.max(axis=0) - V.min(axis=0), 1e-300)
-    d = _Directional(Level(fns, poly, s, kappa2, r0, _R2), batch, yscale)
+    d = _Directional(Level(fns, poly, s, kappa2, r0, _R2), batch, yscale, executor, recipe)
     search = Search(d.bound, d.settle, d.fold, d.split, prune=d.prune, stop=d.stop)
     res = branch_and_bound(roots, search, _Folded(), budget)
     f = res.value
@@ -428,6 +469,7 @@ def certify_terminal(
     max_boxes: int = MAX_BOXES,
     functions: TerminalFunctions | None = None,
     method: TerminalMethod | None = None,
+    executor: Executor | None = None,
 ) -> DirectionalCertificate | None:
     """Certificate of Ass. 7.5 and eq. (rnmpct_lyap_ineq) at level ρ, for all ``y ∈ Y_t``
     and ``‖δ‖_P ≤ √ρ_Ω``.
@@ -461,6 +503,13 @@ def certify_terminal(
     method : TerminalMethod, optional
         Force the y-box certificate alone (``YBOX``) or allow the directional fallback
         whatever the dimensions (``DIRECTIONAL``); ``None``: the rule above.
+    executor : Executor, optional
+        Where the directional branch and bound bounds its boxes (:mod:`rnmpct_cli.executor`;
+        default: in this process). A remote one (a dask cluster) gets each round's boxes
+        in pieces, its workers building the functions from ``design.gain`` and
+        ``design.spec`` (so ``functions`` must be those of the design, as built by
+        :meth:`TerminalFunctions.for_design` from ``build_plant(design.spec)``); the
+        certificate is the same (only ``seconds`` differs).
 
     Returns
     -------
@@ -494,7 +543,15 @@ def certify_terminal(
     # without an inner ball the decrease near δ = 0 cannot be settled: certify Ass. 7.5 only
     r_eff = r0 if r0 > 0 else 2.0
     res, converged = _directional_bnb(
-        fns, poly, s, kappa2, r_eff, Budget(budget), y_boxes=(yb.open_lo, yb.open_hi)
+        fns,
+        poly,
+        s,
+        kappa2,
+        r_eff,
+        Budget(budget),
+        y_boxes=(yb.open_lo, yb.open_hi),
+        executor=executor,
+        recipe=TerminalRecipe.for_design(design) if executor is not None else None,
     )
     ub_c = max(res.value.worst_c, yb.worst_c_ok)
     m_d, refuted = min(res.value.worst_d, yb.worst_d_ok), res.value.refuted

@@ -17,8 +17,10 @@ upper bounds.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import time
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import casadi as ca
@@ -26,8 +28,9 @@ import numpy as np
 from scipy.optimize import minimize
 
 from ..errors import DesignError, DesignFailure
-from ..model.plant import Plant
-from ..model.spec import LipschitzOptions
+from ..executor import Executor, LocalExecutor, Recipe, fingerprint
+from ..model.plant import Plant, build_plant
+from ..model.spec import LipschitzOptions, PlantSpec
 from .pointwise import PointTape
 from .types import LipschitzTables
 
@@ -257,49 +260,161 @@ def sample_points(
     return np.concatenate([V, G, Rn]), V.shape[0], G.shape[0], Rn.shape[0]
 
 
+class _Sampler:
+    """The Jacobian blocks ``fun`` of the sampling and their gradient (built on first use,
+    for the local searches)."""
+
+    def __init__(self, fun: ca.Function) -> None:
+        self.fun = fun
+        self._grad: _Gradient | None = None
+
+    @property
+    def grad(self) -> _Gradient:
+        """``z -> (g(z), ∂g/∂z)`` of ``fun``."""
+        if self._grad is None:
+            d = int(self.fun.size1_in(0))
+            z = ca.SX.sym("z", d)
+            g = self.fun(z)
+            self._grad = _Gradient(ca.Function("grad", [z], [g, ca.jacobian(g, z)]), d)
+        return self._grad
+
+
+@dataclass(frozen=True, eq=False)
+class LipschitzRecipe:
+    """What a worker of a cluster needs for the sampling of the Lipschitz tables (a
+    :class:`~rnmpct_cli.executor.Recipe`): the plant is built anew from the spec.
+
+    Attributes
+    ----------
+    spec : PlantSpec
+        The plant spec (``build_plant(spec)``).
+    K : numpy.ndarray
+        Shape (m, n): the gain of ``u = K x + c``.
+    """
+
+    spec: PlantSpec
+    K: np.ndarray
+
+    @functools.cached_property
+    def key(self) -> str:
+        """Hash of the spec and K."""
+        return fingerprint("lipschitz", self.spec, self.K)
+
+    def build(self) -> _Sampler:
+        """The blocks of :func:`jacobian_blocks` for ``build_plant(spec)`` and K.
+
+        Returns
+        -------
+        _Sampler
+        """
+        return _Sampler(jacobian_blocks(build_plant(self.spec), self.K)[0])
+
+
+@dataclass(frozen=True)
+class _SpanMaxima:
+    """Per output (K_out,) of a span of the sample points: the largest ``|g_k|``, its first
+    index, and the ``k`` best indices (ascending) with their values (:func:`top_indices`)."""
+
+    best: np.ndarray
+    idx: np.ndarray
+    top_idx: tuple[np.ndarray, ...]
+    top_val: tuple[np.ndarray, ...]
+
+
+def _span_maxima(sm: _Sampler, item: tuple[np.ndarray, int, int]) -> _SpanMaxima:
+    """:class:`_SpanMaxima` of the points ``Z`` (n, d) that start at index ``offset``."""
+    Z, offset, k = item
+    vals = eval_columns(sm.fun, Z)  # (n_out, n)
+    np.abs(vals, out=vals)
+    np.copyto(vals, -np.inf, where=~np.isfinite(vals))
+    rows = np.arange(vals.shape[0])
+    idx = vals.argmax(axis=1)
+    tops = [np.sort(top_indices(v, k)) for v in vals]
+    return _SpanMaxima(
+        vals[rows, idx],
+        idx + offset,
+        tuple(t + offset for t in tops),
+        tuple(v[t] for v, t in zip(vals, tops, strict=True)),
+    )
+
+
+def _merge_maxima(parts: list[_SpanMaxima], k: int) -> tuple[np.ndarray, np.ndarray, list]:
+    """The maxima, their first indices and the ``k`` best indices (largest first, ties by
+    lowest index, as :func:`top_indices` over all points) from the spans, in order."""
+    best, idx = parts[0].best.copy(), parts[0].idx.copy()
+    for pt in parts[1:]:
+        more = pt.best > best  # a tie keeps the earlier span: the first index overall
+        best[more], idx[more] = pt.best[more], pt.idx[more]
+    starts = []
+    for j in range(best.size):
+        cidx = np.concatenate([pt.top_idx[j] for pt in parts])
+        cval = np.concatenate([pt.top_val[j] for pt in parts])
+        starts.append(cidx[top_indices(cval, k)])
+    return best, idx, starts
+
+
+def _refine(
+    sm: _Sampler, item: tuple[int, np.ndarray, float, np.ndarray, np.ndarray, np.ndarray]
+) -> tuple[float, np.ndarray, int]:
+    """Bounded local maximisations of ``|g_k|`` from the start points (S, d): the best value
+    and point (starting from the sampled ``best``, ``arg``) and the number of searches."""
+    k, starts, best, arg, lo, hi = item
+    grad = sm.grad
+    bounds = list(zip(lo, hi, strict=True))
+    arg = arg.copy()
+    n_local = 0
+    for z0 in starts:
+        sign = 1.0 if grad.value(z0, k) >= 0 else -1.0
+
+        def obj(zz: np.ndarray, k: int = k, sign: float = sign) -> tuple[float, np.ndarray]:
+            gv, jv = grad.value_and_row(zz, k)
+            return -sign * gv, -sign * jv
+
+        res = minimize(
+            obj, z0, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": 100}
+        )
+        n_local += 1
+        zz = np.clip(res.x, lo, hi)
+        val = abs(grad.value(zz, k))
+        if np.isfinite(val) and val > best:
+            best = val
+            arg = zz
+    return float(best), arg, n_local
+
+
 def sampled_abs_max(
-    fun: ca.Function, lo: np.ndarray, hi: np.ndarray, opts: LipschitzOptions
+    fun: ca.Function,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    opts: LipschitzOptions,
+    executor: Executor | None = None,
+    recipe: Recipe[_Sampler] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
     """Best sampled ``max |g_k(z)|`` of every output of ``fun`` over the box, refined by
     bounded local maximisation (L-BFGS-B with CasADi gradients) from the best
     ``opts.local_starts`` sample points of each output.
 
+    With a remote ``executor`` the points are evaluated in spans and the local searches
+    run one output a task on its workers (which build ``fun`` from ``recipe``); the maxima
+    are merged here as over all points at once (first index of a maximum, best starts by
+    value then index), so the result is the same.
+
     Returns ``best`` (K_out,), ``argmax`` (K_out, d) and the sample counts.
     """
     Z, nv, ng, nr = sample_points(lo, hi, opts.grid, opts.random, opts.seed)
-    vals = eval_columns(fun, Z)  # (n_out, N)
-    np.abs(vals, out=vals)
-    np.copyto(vals, -np.inf, where=~np.isfinite(vals))
-    n_out = vals.shape[0]
-    best_idx = vals.argmax(axis=1)
-    best = vals[np.arange(n_out), best_idx]
+    k = opts.local_starts
+    local = _Sampler(fun)
+    ex: Executor = LocalExecutor() if executor is None or not executor.remote else executor
+    cuts = np.linspace(0, Z.shape[0], max(1, min(ex.parts, Z.shape[0])) + 1).astype(int)
+    spans = [(Z[a:b], int(a), k) for a, b in itertools.pairwise(cuts)]
+    best, best_idx, starts = _merge_maxima(ex.map(_span_maxima, local, recipe, spans), k)
     arg = Z[best_idx].copy()
-    z = ca.SX.sym("z", lo.size)
-    g = fun(z)
-    grad = _Gradient(ca.Function("grad", [z], [g, ca.jacobian(g, z)]), lo.size)
+    todo = [j for j in range(best.size) if best[j] != 0.0]
+    items = [(j, Z[starts[j]], float(best[j]), arg[j], lo, hi) for j in todo]
     n_local = 0
-    bounds = list(zip(lo, hi, strict=True))
-    for k in range(n_out):
-        if best[k] == 0.0:
-            continue
-        starts = top_indices(vals[k], opts.local_starts)
-        for s_idx in starts:
-            z0 = Z[s_idx]
-            sign = 1.0 if grad.value(z0, k) >= 0 else -1.0
-
-            def obj(zz: np.ndarray, k: int = k, sign: float = sign) -> tuple[float, np.ndarray]:
-                gv, jv = grad.value_and_row(zz, k)
-                return -sign * gv, -sign * jv
-
-            res = minimize(
-                obj, z0, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": 100}
-            )
-            n_local += 1
-            zz = np.clip(res.x, lo, hi)
-            val = abs(grad.value(zz, k))
-            if np.isfinite(val) and val > best[k]:
-                best[k] = val
-                arg[k] = zz
+    for j, (bj, aj, nj) in zip(todo, ex.map(_refine, local, recipe, items), strict=True):
+        best[j], arg[j] = bj, aj
+        n_local += nj
     counts = {"vertices": nv, "grid": ng, "random": nr, "local": n_local}
     return best, arg, counts
 
@@ -370,7 +485,11 @@ def unbounded_entries(
 
 
 def compute_lipschitz(
-    plant: Plant, K: np.ndarray, opts: LipschitzOptions, method: str | None = None
+    plant: Plant,
+    K: np.ndarray,
+    opts: LipschitzOptions,
+    method: str | None = None,
+    executor: Executor | None = None,
 ) -> LipschitzTables:
     """The tables ``L_x, L_v, L_w`` of Algorithm ``alg:lipschitz`` for the gain ``K``.
 
@@ -388,6 +507,11 @@ def compute_lipschitz(
         ``design.lipschitz`` of the spec.
     method : str or None
         ``"sampled"`` or ``"certified"``; None: ``opts.method``.
+    executor : Executor, optional
+        Where the sample points are evaluated and the local searches run
+        (:mod:`rnmpct_cli.executor`; default: in this process). A remote one (a dask
+        cluster) builds the plant from ``plant.spec`` on its workers; the tables are the
+        same (only ``seconds`` differs).
 
     Returns
     -------
@@ -398,7 +522,8 @@ def compute_lipschitz(
     n, m, r = plant.n, plant.m, plant.r
     fun, zero = jacobian_blocks(plant, K)
     lo, hi = domain_box(plant)
-    best, arg, counts = sampled_abs_max(fun, lo, hi, opts)
+    recipe = LipschitzRecipe(plant.spec, np.asarray(K, dtype=float))
+    best, arg, counts = sampled_abs_max(fun, lo, hi, opts, executor, recipe)
     cols = n + m + r
     lower = entry_table(best, n)
     argmax = arg.reshape(cols, n, lo.size).transpose(1, 0, 2)

@@ -25,6 +25,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import ArtifactError, DesignError, DesignFailure
+from ..executor import Executor
 from ..model.plant import Plant, build_plant, discretisation_error
 from ..model.spec import PlantSpec
 from ..sets.polytope import region_grid
@@ -85,7 +86,9 @@ def step_gain(
     return replace(design, gain=gain, lipschitz=None, tubes=None, setpoints=None, level=None)
 
 
-def step_lipschitz(design: Design, plant: Plant, method: str | None = None) -> Design:
+def step_lipschitz(
+    design: Design, plant: Plant, method: str | None = None, executor: Executor | None = None
+) -> Design:
     """Step 2: the Lipschitz tables of Algorithm ``alg:lipschitz`` under ``u = K x + c``.
 
     Parameters
@@ -96,6 +99,9 @@ def step_lipschitz(design: Design, plant: Plant, method: str | None = None) -> D
         The plant.
     method : str or None
         ``"sampled"`` or ``"certified"``; None: ``design.lipschitz.method`` of the spec.
+    executor : Executor, optional
+        Where the sampling runs (:func:`~.lipschitz.compute_lipschitz`; default: in this
+        process); the tables are the same.
 
     Returns
     -------
@@ -103,7 +109,8 @@ def step_lipschitz(design: Design, plant: Plant, method: str | None = None) -> D
         With ``lipschitz``; tubes, setpoints and level dropped.
     """
     require(design, "gain")
-    tables = compute_lipschitz(plant, design.gain.K, design.spec.design.lipschitz, method)
+    opts = design.spec.design.lipschitz
+    tables = compute_lipschitz(plant, design.gain.K, opts, method, executor)
     return replace(design, lipschitz=tables, tubes=None, setpoints=None, level=None)
 
 
@@ -313,7 +320,9 @@ def next_attempt(
     return Attempt(att.zetas, 0, H, (c - half, c + half), att.tube)
 
 
-def _run_steps(design: Design, plant: Plant, att: Attempt, report: Report) -> Design:
+def _run_steps(
+    design: Design, plant: Plant, att: Attempt, report: Report, executor: Executor | None
+) -> Design:
     """The five steps of one try, each reported."""
     d = step_gain(design, plant, att.zeta, tube=att.tube)
     if att.tube and d.gain.source == "tube":
@@ -325,7 +334,7 @@ def _run_steps(design: Design, plant: Plant, att: Attempt, report: Report) -> De
         report("  gain: no gain chosen for the tube has a terminal weight P; the LMI's K kept")
     else:
         report(f"  gain: LMI {d.gain.status} over {d.gain.n_vertices} linearisations")
-    d = step_lipschitz(d, plant)
+    d = step_lipschitz(d, plant, executor=executor)
     report(f"  lipschitz: {d.lipschitz.method}, {d.lipschitz.n_samples} samples")
     d = step_tubes(d, att.horizon)
     d = step_setpoints(d, plant, report)
@@ -355,6 +364,7 @@ def design_all(
     max_tries: int | None = None,
     check: AcceptanceCheck | None = None,
     on_failure: Callable[[DesignFailure], None] | None = None,
+    executor: Executor | None = None,
 ) -> tuple[Design, list[str]]:
     """The whole pipeline with the appendix's iteration.
 
@@ -378,6 +388,9 @@ def design_all(
     on_failure : callable or None
         Receives the typed reason of every failed try, in order (``CHECKS_FAILED`` when the
         check refused a finished design).
+    executor : Executor, optional
+        Where the Lipschitz sampling runs (:mod:`rnmpct_cli.executor`; default: in this
+        process, or a dask cluster); the design is the same.
 
     Returns
     -------
@@ -413,7 +426,7 @@ def design_all(
         )
         report(what)
         try:
-            d = _run_steps(Design(cur, horizon=att.horizon), plant, att, report)
+            d = _run_steps(Design(cur, horizon=att.horizon), plant, att, report, executor)
             failed = [] if check is None else check(d, plant)
             best = d
             if not failed:

@@ -10,6 +10,7 @@ from .._format import number_text as num
 from .._version import __version__
 from ..certify import MAX_BOXES
 from ..design.types import Design
+from ..executor import Executor
 from ..model.plant import Plant, build_plant
 from .checks import verify_design
 from .evidence import Check, Evidence
@@ -98,6 +99,7 @@ def run_verification(
     strict: bool = False,
     max_boxes: int = MAX_BOXES,
     progress: Callable[[str], None] | None = None,
+    executor: Executor | None = None,
 ) -> Verification:
     """Verify a design (:func:`~rnmpct_cli.verify.checks.verify_design`) into a certificate.
 
@@ -116,6 +118,11 @@ def run_verification(
         seconds: the same design gives the same certificate on any machine).
     progress : callable, optional
         Receives a short message before each certification step.
+    executor : Executor, optional
+        Where the directional branch and bound bounds its boxes
+        (:mod:`rnmpct_cli.executor`): in this process by default, or on a dask cluster
+        (:func:`~rnmpct_cli.executor.connect_scheduler`; its workers build the plant from
+        ``design.spec``). The checks are the same either way.
 
     Returns
     -------
@@ -127,6 +134,7 @@ def run_verification(
         certify=certify,
         max_boxes=max_boxes,
         progress=progress,
+        executor=executor,
     )
     return Verification(
         design.spec.name,

@@ -30,6 +30,7 @@ from ..certify import (
 from ..certify.implicit import terminal_matrices
 from ..design.lipschitz import domain_box, entry_table, jacobian_blocks
 from ..design.types import Design, terminal_inflation
+from ..executor import Executor
 from ..model.plant import Plant
 from .assumptions import lipschitz_slack, offset_vs_terminal_b1
 from .evidence import Check, Evidence, index_text, not_certified
@@ -265,6 +266,7 @@ def terminal_certified(
     old: list[Check],
     max_boxes: int,
     progress: Callable[[str], None],
+    executor: Executor | None = None,
 ) -> list[Check]:
     """Assumptions 9.1, 7.2, 7.3, 7.5 and eq. (rnmpct_lyap_ineq) at the design's ρ.
 
@@ -286,6 +288,9 @@ def terminal_certified(
         Box budget of each directional branch and bound (at ρ and in the level search).
     progress : callable
         Receives a short message before each step.
+    executor : Executor, optional
+        Where the directional branch and bound bounds its boxes
+        (:mod:`rnmpct_cli.executor`; default: in this process); the result is the same.
 
     Returns
     -------
@@ -293,13 +298,13 @@ def terminal_certified(
         The replacements, in the order of ``old``.
     """
     progress(f"certifying Y_t and the terminal conditions at rho = {num(design.level.rho)}")
-    cert = certify_design(design, plant, max_boxes=max_boxes, search_level=False)
+    cert = certify_design(design, plant, max_boxes=max_boxes, search_level=False, executor=executor)
     conds = {c.name: c for c in cert.conditions}
     spent = any(r.budget_note for r in cert.directional)
     rho_note = ""
     if not cert.all_certified:
         progress("searching the largest certified rho")
-        rho_c = certified_level(design, plant, max_boxes=max_boxes)
+        rho_c = certified_level(design, plant, max_boxes=max_boxes, executor=executor)
         rho_note = f"; largest certified rho = {num(rho_c)} (design rho {num(design.level.rho)})"
     out = []
     for c in old:
@@ -362,6 +367,7 @@ def certified_checks(
     *,
     max_boxes: int = MAX_BOXES,
     progress: Callable[[str], None] | None = None,
+    executor: Executor | None = None,
 ) -> list[Check]:
     """Replace the sampled checks of ``checks`` by certified ones where possible.
 
@@ -384,6 +390,9 @@ def certified_checks(
         left open is reported as not certified, with the boxes left unsettled.
     progress : callable, optional
         Receives a short message before each step.
+    executor : Executor, optional
+        Where the directional branch and bound bounds its boxes
+        (:mod:`rnmpct_cli.executor`; default: in this process); the result is the same.
 
     Returns
     -------
@@ -428,5 +437,6 @@ def certified_checks(
         lmis = (by_name["lmi.contraction"], by_name["lmi.lyapunov_decrease"])
         new |= {c.name: c for c in lmi_certified(design, plant, lmis)}
         terminal = [by_name[n] for n in TERMINAL_CONDITIONS]
-        new |= {c.name: c for c in terminal_certified(design, plant, terminal, max_boxes, say)}
+        found = terminal_certified(design, plant, terminal, max_boxes, say, executor)
+        new |= {c.name: c for c in found}
     return [new.get(c.name, c) for c in checks]

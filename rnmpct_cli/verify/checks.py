@@ -14,6 +14,7 @@ from collections.abc import Callable
 from ..certify import MAX_BOXES
 from ..design.pipeline import design_all
 from ..design.types import Design
+from ..executor import Executor
 from ..model.plant import Plant
 from ..model.spec import PlantSpec
 from .assumptions import (
@@ -94,6 +95,7 @@ def verify_design(
     certify: bool = False,
     max_boxes: int = MAX_BOXES,
     progress: Callable[[str], None] | None = None,
+    executor: Executor | None = None,
 ) -> list[Check]:
     """All numerically checkable assumptions (Assumptions 1-10, Algorithms
     ``alg:lipschitz``, ``alg:F_R``, ``alg:terminal_ingredients``) for a complete design.
@@ -116,6 +118,9 @@ def verify_design(
         certified, with the boxes left unsettled).
     progress : callable, optional
         Receives a short message before each certification step.
+    executor : Executor, optional
+        Where the directional branch and bound bounds its boxes
+        (:mod:`rnmpct_cli.executor`; default: in this process); the result is the same.
 
     Returns
     -------
@@ -124,7 +129,9 @@ def verify_design(
     """
     checks = sampled_checks(design, plant, n_resample)
     if certify:
-        checks = certified_checks(design, plant, checks, max_boxes=max_boxes, progress=progress)
+        checks = certified_checks(
+            design, plant, checks, max_boxes=max_boxes, progress=progress, executor=executor
+        )
     return checks
 
 
@@ -154,6 +161,7 @@ def design_and_verify(
     spec: PlantSpec,
     report: Callable[[str], None] = _quiet,
     max_tries: int | None = None,
+    executor: Executor | None = None,
 ) -> tuple[Design, list[str]]:
     """The design iteration of the appendix, accepting a design only when every check of
     :func:`verify_design` passes (:func:`rnmpct_cli.design.pipeline.design_all` with
@@ -167,6 +175,9 @@ def design_and_verify(
         Progress sink, one line per step and per failed try.
     max_tries : int, optional
         At most this many tries (default: the spec's ``design.max_tries``).
+    executor : Executor, optional
+        Where the Lipschitz sampling runs (:mod:`rnmpct_cli.executor`; default: in this
+        process); the design is the same.
 
     Returns
     -------
@@ -175,4 +186,6 @@ def design_and_verify(
     log : list of str
         One line per try (the failed checks named).
     """
-    return design_all(spec, report=report, max_tries=max_tries, check=failed_checks)
+    return design_all(
+        spec, report=report, max_tries=max_tries, check=failed_checks, executor=executor
+    )

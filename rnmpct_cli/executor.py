@@ -1,0 +1,357 @@
+"""Where the batched evaluations of the offline tools run: in this process (the default) or
+on a dask.distributed cluster.
+
+The branch and bound of the terminal certificate (:mod:`rnmpct_cli.certify.terminal`) and
+the Lipschitz sampling (:mod:`rnmpct_cli.design.lipschitz`) cut their work into
+independent pieces (spans of boxes, spans of sample points, single outputs) and hand them
+to an :class:`Executor` with one function ``fn(obj, item)``. Every decision (which box to
+bisect, when to stop, which maximum wins) stays with the caller; the executor only returns
+``[fn(obj, item) for item in items]``, in the order of ``items``. Because each piece is
+computed on its own from the same inputs, the results do not depend on where the pieces
+ran, nor on how the work was cut.
+
+``obj`` is the heavy, unpicklable object the pieces need (CasADi functions and their interval
+tapes). In this process it is passed as it is. A worker of a cluster builds its own from a
+:class:`Recipe`: a small picklable description (the design, the gain) whose
+:meth:`Recipe.build` makes the object anew, once per worker process (cached by
+:attr:`Recipe.key`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import pickle
+import socket
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any, Protocol, TypeVar, runtime_checkable
+
+from .errors import MissingDependencyError, SchedulerError
+
+T = TypeVar("T")
+A = TypeVar("A")
+R = TypeVar("R")
+T_co = TypeVar("T_co", covariant=True)
+
+__all__ = [
+    "DaskExecutor",
+    "Executor",
+    "LocalExecutor",
+    "Recipe",
+    "connect_scheduler",
+    "fingerprint",
+    "open_executor",
+]
+
+
+@runtime_checkable
+class Recipe(Protocol[T_co]):
+    """A picklable description of the object the pieces of a batch need on a worker."""
+
+    @property
+    def key(self) -> str:
+        """Equal for recipes that build equal objects (a hash of their inputs)."""
+        ...
+
+    def build(self) -> T_co:
+        """Build the object (on a worker; once per worker process and key)."""
+        ...
+
+
+@runtime_checkable
+class Executor(Protocol):
+    """Runs ``fn(obj, item)`` for each item of a batch and returns the results in order."""
+
+    @property
+    def remote(self) -> bool:
+        """Whether the pieces run in other processes (then they need a :class:`Recipe`)."""
+        ...
+
+    @property
+    def parts(self) -> int:
+        """Into how many pieces a caller should cut a large batch (never changes a result)."""
+        ...
+
+    def map(
+        self,
+        fn: Callable[[Any, A], R],
+        obj: Any,
+        recipe: Recipe[Any] | None,
+        items: Sequence[A],
+    ) -> list[R]:
+        """``[fn(obj, item) for item in items]``, in order.
+
+        Parameters
+        ----------
+        fn : callable
+            A module-level function (pickled by reference to a worker).
+        obj : object
+            The object of this process, used when the pieces run here.
+        recipe : Recipe or None
+            Builds the equivalent object on a worker; needed when :attr:`remote`.
+        items : sequence
+            The pieces (picklable when :attr:`remote`).
+
+        Returns
+        -------
+        list
+            One result per item, in the order of ``items``.
+        """
+        ...
+
+
+def fingerprint(*parts: Any) -> str:
+    """SHA-256 of the pickled ``parts``: the :attr:`Recipe.key` of a recipe made of them.
+
+    Parameters
+    ----------
+    *parts : object
+        Picklable inputs of a recipe.
+
+    Returns
+    -------
+    str
+        64 hexadecimal digits.
+    """
+    return hashlib.sha256(pickle.dumps(parts, protocol=4)).hexdigest()
+
+
+@dataclass(frozen=True)
+class LocalExecutor:
+    """Runs the pieces in this process, in ``threads`` threads when there is more than one
+    piece (numpy releases the GIL in its array loops; each piece is computed on its own, so
+    the results do not depend on the threads).
+
+    Attributes
+    ----------
+    threads : int
+        Threads (1: one piece after the other).
+    """
+
+    threads: int = 1
+
+    @property
+    def remote(self) -> bool:
+        """Always ``False``."""
+        return False
+
+    @property
+    def parts(self) -> int:
+        """``threads``."""
+        return max(1, self.threads)
+
+    def map(
+        self,
+        fn: Callable[[Any, A], R],
+        obj: Any,
+        recipe: Recipe[Any] | None,
+        items: Sequence[A],
+    ) -> list[R]:
+        """``[fn(obj, item) for item in items]`` (``recipe`` is not used).
+
+        Parameters
+        ----------
+        fn : callable
+            The function of a piece.
+        obj : object
+            Its first argument.
+        recipe : Recipe or None
+            Ignored.
+        items : sequence
+            The pieces.
+
+        Returns
+        -------
+        list
+            In the order of ``items``.
+        """
+        if len(items) > 1 and self.threads > 1:
+            with ThreadPoolExecutor(max_workers=self.threads) as ex:
+                return [f.result() for f in [ex.submit(fn, obj, it) for it in items]]
+        return [fn(obj, it) for it in items]
+
+
+# The objects a worker process built from recipes: a cache (each is a pure function of its
+# recipe's key), kept at module level because the tasks of a dask worker share nothing
+# else; at most two, the newest kept.
+_BUILT: dict[str, Any] = {}
+_BUILT_MAX = 2
+
+# CasADi's symbolic layer is not thread-safe (see rnmpct_cli.sim.sweep): the pieces of one
+# worker process, which may build CasADi functions lazily, take turns; processes run in
+# parallel.
+_CASADI_LOCK = threading.Lock()
+
+
+def _built(recipe: Recipe[Any]) -> Any:
+    """The object of ``recipe`` in this process (built on first use)."""
+    key = recipe.key
+    if key not in _BUILT:
+        obj = recipe.build()
+        while len(_BUILT) >= _BUILT_MAX:
+            _BUILT.pop(next(iter(_BUILT)))
+        _BUILT[key] = obj
+    return _BUILT[key]
+
+
+def _run_piece(fn: Callable[[Any, A], R], recipe: Recipe[Any], item: A) -> R:
+    """One piece on a worker: ``fn(recipe's object, item)``."""
+    with _CASADI_LOCK:
+        return fn(_built(recipe), item)
+
+
+class DaskExecutor:
+    """Runs the pieces as tasks of a dask.distributed cluster; gathered in submission order.
+
+    Each recipe is scattered to every worker once per executor; a worker builds its object
+    once per process (:class:`Recipe`). Make one with :func:`connect_scheduler` (or from a
+    ``dask.distributed.Client`` of your own, which it does not close).
+
+    Parameters
+    ----------
+    client : dask.distributed.Client
+        A connected client.
+    own : bool
+        Close the client in :meth:`close`.
+    """
+
+    def __init__(self, client: Any, own: bool = False) -> None:
+        self.client = client
+        self._own = own
+        self._scattered: dict[str, Any] = {}
+
+    @property
+    def remote(self) -> bool:
+        """Always ``True``."""
+        return True
+
+    @property
+    def parts(self) -> int:
+        """Twice the worker threads of the cluster now (at least 1)."""
+        threads = sum(self.client.nthreads().values())
+        return max(1, 2 * threads)
+
+    def map(
+        self,
+        fn: Callable[[Any, A], R],
+        obj: Any,
+        recipe: Recipe[Any] | None,
+        items: Sequence[A],
+    ) -> list[R]:
+        """Submit ``fn(recipe's object, item)`` per item, gather the results in order.
+
+        Parameters
+        ----------
+        fn : callable
+            A module-level function.
+        obj : object
+            Not used (the workers build theirs from ``recipe``).
+        recipe : Recipe
+            Required.
+        items : sequence
+            The pieces.
+
+        Returns
+        -------
+        list
+            In the order of ``items``.
+        """
+        if recipe is None:
+            raise ValueError("DaskExecutor.map needs a recipe for the workers' object")
+        if not items:
+            return []
+        key = recipe.key
+        if key not in self._scattered:
+            self._scattered[key] = self.client.scatter(recipe, broadcast=True, hash=False)
+        rec = self._scattered[key]
+        data = self.client.scatter(list(items), hash=False)  # not embedded in the task graph
+        futs = [self.client.submit(_run_piece, fn, rec, it, pure=False) for it in data]
+        return list(self.client.gather(futs))
+
+    def close(self) -> None:
+        """Release the scattered recipes; close the client if this executor opened it."""
+        self._scattered.clear()
+        if self._own:
+            self.client.close()
+
+
+def _probe(address: str, timeout: float) -> None:
+    """Refuse a malformed or unreachable address with one line (before dask tries it)."""
+    try:
+        from distributed.comm import parse_address, parse_host_port
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise MissingDependencyError(
+            "--scheduler needs dask.distributed: pip install 'rnmpct[dask]'"
+        ) from exc
+    try:
+        scheme, loc = parse_address(address)
+        if scheme == "tcp":
+            host, port = parse_host_port(loc)
+    except (ValueError, TypeError) as exc:
+        raise SchedulerError(f"--scheduler {address}: not a scheduler address: {exc}") from None
+    if scheme == "tcp":
+        try:
+            with socket.create_connection((host, int(port)), timeout=timeout):
+                pass
+        except OSError as exc:
+            raise SchedulerError(
+                f"--scheduler {address}: no scheduler answers there ({exc.strerror or exc})"
+            ) from None
+
+
+def connect_scheduler(address: str, timeout: float = 10.0) -> DaskExecutor:
+    """A :class:`DaskExecutor` on the scheduler at ``address`` (it closes its client).
+
+    Parameters
+    ----------
+    address : str
+        A dask.distributed scheduler address, e.g. ``"tcp://127.0.0.1:8786"``.
+    timeout : float
+        Seconds to wait for the connection (never changes a result).
+
+    Returns
+    -------
+    DaskExecutor
+
+    Raises
+    ------
+    SchedulerError
+        A malformed address or one where no scheduler answers.
+    MissingDependencyError
+        Without dask.distributed (``pip install 'rnmpct[dask]'``).
+    """
+    _probe(address, timeout)
+    from distributed import Client
+
+    try:
+        client = Client(address, timeout=timeout, set_as_default=False)
+    except (OSError, ValueError) as exc:
+        raise SchedulerError(f"--scheduler {address}: cannot connect: {exc}") from None
+    return DaskExecutor(client, own=True)
+
+
+@contextlib.contextmanager
+def open_executor(address: str | None) -> Iterator[Executor]:
+    """The executor of a command: local (one thread) without ``address``, else a
+    :class:`DaskExecutor` on that scheduler, closed at the end.
+
+    Parameters
+    ----------
+    address : str or None
+        A dask.distributed scheduler address, or ``None``.
+
+    Yields
+    ------
+    Executor
+    """
+    if address is None:
+        yield LocalExecutor()
+        return
+    ex = connect_scheduler(address)
+    try:
+        yield ex
+    finally:
+        ex.close()
