@@ -36,7 +36,13 @@ A = TypeVar("A")
 R = TypeVar("R")
 T_co = TypeVar("T_co", covariant=True)
 
+#: Fewest items of a piece worth sending to a worker on its own (:meth:`DaskExecutor.pieces`):
+#: the interval tapes cost a fixed time per call and instruction, so small pieces waste more
+#: than they spread. Never changes a result.
+MIN_PIECE = 1024
+
 __all__ = [
+    "MIN_PIECE",
     "DaskExecutor",
     "Executor",
     "LocalExecutor",
@@ -70,9 +76,19 @@ class Executor(Protocol):
         """Whether the pieces run in other processes (then they need a :class:`Recipe`)."""
         ...
 
-    @property
-    def parts(self) -> int:
-        """Into how many pieces a caller should cut a large batch (never changes a result)."""
+    def pieces(self, n: int) -> int:
+        """Into how many pieces a caller should cut a batch of ``n`` items (at least 1;
+        never changes a result).
+
+        Parameters
+        ----------
+        n : int
+            Items of the batch.
+
+        Returns
+        -------
+        int
+        """
         ...
 
     def map(
@@ -138,10 +154,19 @@ class LocalExecutor:
         """Always ``False``."""
         return False
 
-    @property
-    def parts(self) -> int:
-        """``threads``."""
-        return max(1, self.threads)
+    def pieces(self, n: int) -> int:
+        """``threads``, at most ``n`` (at least 1).
+
+        Parameters
+        ----------
+        n : int
+            Items of the batch.
+
+        Returns
+        -------
+        int
+        """
+        return max(1, min(self.threads, n))
 
     def map(
         self,
@@ -216,10 +241,13 @@ class DaskExecutor:
         A connected client.
     own : bool
         Close the client in :meth:`close`.
+    min_piece : int
+        Fewest items of a piece (:meth:`pieces`; :data:`MIN_PIECE` by default).
     """
 
-    def __init__(self, client: Any, own: bool = False) -> None:
+    def __init__(self, client: Any, own: bool = False, min_piece: int = MIN_PIECE) -> None:
         self.client = client
+        self.min_piece = min_piece
         self._own = own
         self._scattered: dict[str, Any] = {}
 
@@ -228,11 +256,22 @@ class DaskExecutor:
         """Always ``True``."""
         return True
 
-    @property
-    def parts(self) -> int:
-        """Twice the worker threads of the cluster now (at least 1)."""
+    def pieces(self, n: int) -> int:
+        """The worker threads of the cluster now, but no piece smaller than ``min_piece``
+        items (at least 1): the interval tapes cost a fixed time per evaluation and
+        instruction, so fewer, larger pieces are faster.
+
+        Parameters
+        ----------
+        n : int
+            Items of the batch.
+
+        Returns
+        -------
+        int
+        """
         threads = sum(self.client.nthreads().values())
-        return max(1, 2 * threads)
+        return max(1, min(threads, n // max(1, self.min_piece)))
 
     def map(
         self,

@@ -5,6 +5,7 @@ two worker processes started here; a bad scheduler address is one line and exit 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -13,10 +14,11 @@ import numpy as np
 import pytest
 from test_cli_errors import assert_user_error, run
 
-from rnmpct_cli.certify import certify_linear, certify_terminal
+from rnmpct_cli.certify.bnb import Budget
 from rnmpct_cli.certify.functions import TerminalFunctions, TerminalRecipe
-from rnmpct_cli.certify.ybox import TerminalMethod
+from rnmpct_cli.certify.terminal import _directional_bnb
 from rnmpct_cli.design.lipschitz import compute_lipschitz
+from rnmpct_cli.design.types import terminal_inflation
 from rnmpct_cli.errors import SchedulerError
 from rnmpct_cli.executor import (
     DaskExecutor,
@@ -26,6 +28,7 @@ from rnmpct_cli.executor import (
     open_executor,
 )
 from rnmpct_cli.model.plant import build_plant
+from rnmpct_cli.sets.ellipsoid import rho_omega
 
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACT = ROOT / "artifacts" / "four_tank.h5"
@@ -55,11 +58,21 @@ def remote(cluster):
 
 
 @pytest.fixture(scope="module")
+def small_pieces(cluster):
+    """An executor on the cluster that cuts batches of 512 items and more in two."""
+    from dask.distributed import Client
+
+    with Client(cluster.scheduler_address, set_as_default=False) as client:
+        ex = DaskExecutor(client, min_piece=256)
+        yield ex
+        ex.close()
+
+
+@pytest.fixture(scope="module")
 def case(reference):
     design = reference
     plant = build_plant(design.spec)
-    fns = TerminalFunctions.for_design(design, plant)
-    return design, plant, fns, certify_linear(design, plant, functions=fns)
+    return design, plant, TerminalFunctions.for_design(design, plant)
 
 
 def _fields(obj) -> dict:
@@ -76,7 +89,7 @@ def test_local_executor_returns_in_order() -> None:
     items = list(range(7))
     for ex in (LocalExecutor(), LocalExecutor(threads=3)):
         assert ex.map(pow, 2, None, items) == [2**i for i in items]
-        assert not ex.remote and ex.parts == ex.threads
+        assert not ex.remote and ex.pieces(5) == min(ex.threads, 5) and ex.pieces(0) == 1
 
 
 def test_recipe_key_is_a_hash_of_its_inputs(reference) -> None:
@@ -86,37 +99,32 @@ def test_recipe_key_is_a_hash_of_its_inputs(reference) -> None:
     assert other.key != a.key
 
 
-def test_directional_certificate_identical_on_the_cluster(case, remote) -> None:
-    design, plant, fns, linear = case
-    assert isinstance(remote, DaskExecutor) and remote.remote and remote.parts >= 2
-
-    def certify(executor):
-        t0 = time.perf_counter()
-        cert = certify_terminal(
-            design,
-            plant,
-            design.level.rho,
-            linear=linear,
-            functions=fns,
-            max_boxes=4000,
-            method=TerminalMethod.DIRECTIONAL,
-            executor=executor,
-        )
-        return cert, time.perf_counter() - t0
-
-    here, t_here = certify(None)
-    there, t_there = certify(remote)
-    print(f"certify_terminal (4000 boxes): here {t_here:.1f} s, on 2 workers {t_there:.1f} s")
-    assert here is not None and there is not None
-    # several rounds of the branch and bound ran, each bounded and split on the workers
-    assert here.n_boxes >= 4000 and here.n_boxes > here.ybox_boxes
-    a, b = _fields(here), _fields(there)
-    assert a.keys() == b.keys()
-    assert [k for k in a if not _same(a[k], b[k])] == []
+def test_directional_search_identical_on_the_cluster(case, small_pieces) -> None:
+    """Several rounds of the directional branch and bound (four-tank, at the design's ρ, from
+    the 2 × 2 cover of Y_t), each round's boxes bounded and its children's vertices
+    evaluated on the workers: the same search result, bit for bit."""
+    design, _, fns = case
+    remote = small_pieces
+    assert remote.remote and remote.pieces(511) == 1 and remote.pieces(2048) == 2
+    rho = design.level.rho
+    ro = rho_omega(rho, terminal_inflation(design))
+    args = (fns, design.setpoints.polytope, math.sqrt(ro), rho / ro, 0.3, Budget(2500))
+    t0 = time.perf_counter()
+    here, ok_here = _directional_bnb(*args)
+    t1 = time.perf_counter()
+    recipe = TerminalRecipe.for_design(design)
+    there, ok_there = _directional_bnb(*args, executor=remote, recipe=recipe)
+    t2 = time.perf_counter()
+    print(f"directional search (2500 boxes): here {t1 - t0:.1f} s, 2 workers {t2 - t1:.1f} s")
+    assert here.n_boxes >= 2500 and here.unsettled > 0  # more than one round ran
+    assert (here, ok_here) == (there, ok_there)
+    # a remote executor needs the recipe of the functions
+    with pytest.raises(ValueError, match="recipe"):
+        _directional_bnb(*args, executor=remote)
 
 
 def test_lipschitz_sampling_identical_on_the_cluster(case, remote) -> None:
-    design, plant, _, _ = case
+    design, plant, _ = case
     opts = replace(design.spec.design.lipschitz, grid=3, random=20_000, local_starts=2)
     here = compute_lipschitz(plant, design.gain.K, opts, "sampled")
     there = compute_lipschitz(plant, design.gain.K, opts, "sampled", executor=remote)
@@ -154,7 +162,7 @@ def test_cli_verify_report_identical_on_the_cluster(cluster, tmp_path: Path) -> 
     reports = []
     for extra in ((), ("--scheduler", cluster.scheduler_address)):
         rep = tmp_path / f"report{len(reports)}.md"
-        args = ("verify", ARTIFACT, "--max-boxes", "20000", "--report", rep, *extra)
+        args = ("verify", ARTIFACT, "--report", rep, *extra)
         res = run(*args, cwd=tmp_path)
         assert res.returncode in (0, 1), res.report()
         text = rep.read_text(encoding="utf-8").splitlines()

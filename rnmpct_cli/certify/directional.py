@@ -971,7 +971,7 @@ def parallel_box_bounds(
 ) -> BoxBounds:
     """:func:`box_bounds` on chunks of the items (N,), results concatenated in order: in
     threads of this process (from 2048 items on), or, with a remote ``executor``, as
-    ``executor.parts`` tasks whose workers build ``lv.fns`` from ``recipe``. Each item is
+    ``executor.pieces(N)`` tasks whose workers build ``lv.fns`` from ``recipe``. Each item is
     bounded on its own, so the bounds do not depend on the chunks nor where they ran."""
     N = ylo.shape[0]
     if executor is None or not executor.remote:
@@ -979,7 +979,7 @@ def parallel_box_bounds(
             return box_bounds(lv, ylo, yhi, zlo, zhi, vmax)
         executor, parts = LocalExecutor(_THREADS), _THREADS
     else:
-        parts = max(1, min(executor.parts, N))
+        parts = executor.pieces(N)
     cuts = np.linspace(0, N, parts + 1).astype(int)
     head = (lv.poly, lv.s, lv.kappa2, lv.r0, lv.R2)
     spans = [

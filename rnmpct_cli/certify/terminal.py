@@ -356,7 +356,7 @@ def _split_remote(d: _Directional, executor: Executor, ch: _Item) -> tuple[Float
     """:func:`split_vertices` of the boxes ``ch`` in spans on a remote executor, put back in
     its order (all lower halves, then all upper halves); each box is evaluated on its own."""
     N = len(ch)
-    cuts = np.linspace(0, N, max(1, min(executor.parts, N)) + 1).astype(int)
+    cuts = np.linspace(0, N, executor.pieces(N) + 1).astype(int)
     spans = list(itertools.pairwise(int(c) for c in cuts))
     items = [
         (ch.lo[a:b], ch.hi[a:b], ch.dim[a:b], ch.vc[a:b], ch.vh[a:b], d.lv.s) for a, b in spans

@@ -405,7 +405,7 @@ def sampled_abs_max(
     k = opts.local_starts
     local = _Sampler(fun)
     ex: Executor = LocalExecutor() if executor is None or not executor.remote else executor
-    cuts = np.linspace(0, Z.shape[0], max(1, min(ex.parts, Z.shape[0])) + 1).astype(int)
+    cuts = np.linspace(0, Z.shape[0], ex.pieces(Z.shape[0]) + 1).astype(int)
     spans = [(Z[a:b], int(a), k) for a, b in itertools.pairwise(cuts)]
     best, best_idx, starts = _merge_maxima(ex.map(_span_maxima, local, recipe, spans), k)
     arg = Z[best_idx].copy()
