@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from conftest import CONFIGS
 
+from rnmpct_cli.executor import LocalExecutor
 from rnmpct_cli.model.plant import build_plant
 from rnmpct_cli.model.spec import load_spec
 from rnmpct_cli.verify import Evidence, design_and_verify, failed_checks, verify_design
@@ -58,13 +59,16 @@ def test_an_incomplete_design_fails_one_check_naming_the_missing_groups(referenc
 def test_design_and_verify_accepts_by_the_failed_checks(monkeypatch, spec) -> None:
     seen = {}
 
-    def fake_design_all(spec_, report, max_tries, check):
-        seen.update(spec=spec_, max_tries=max_tries, check=check)
+    def fake_design_all(spec_, report, max_tries, check, executor):
+        seen.update(spec=spec_, max_tries=max_tries, check=check, executor=executor)
         return "design", ["log"]
 
     monkeypatch.setattr(checks_module, "design_all", fake_design_all)
     assert design_and_verify(spec, max_tries=3) == ("design", ["log"])
-    assert seen == {"spec": spec, "max_tries": 3, "check": failed_checks}
+    assert seen == {"spec": spec, "max_tries": 3, "check": failed_checks, "executor": None}
+    ex = LocalExecutor(threads=2)
+    design_and_verify(spec, max_tries=3, executor=ex)
+    assert seen["executor"] is ex
 
 
 def test_failed_checks_names_the_failures(reference, plant) -> None:
