@@ -394,8 +394,9 @@ def _directional_bnb(
     item keeps the best bound of its ancestors. Unsettled items are bisected (up to
     ``batch`` per round, the farthest from settled first, stable order) along the
     coordinate that contributes most to the bound. The search stops early when a box
-    centre in Y_t × ball violates a condition. With a remote ``executor`` the boxes of
-    each round are bounded on its workers (which build ``fns`` from ``recipe``); every
+    centre in Y_t × ball violates a condition. With a remote ``executor`` each round's
+    fresh boxes are bounded, and the vertices of the children evaluated, in pieces on its
+    workers (which build ``fns`` from ``recipe``); the pieces come back in order and every
     decision stays here, so the result is the same.
 
     Returns
