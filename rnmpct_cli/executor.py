@@ -12,7 +12,7 @@ ran, nor on how the work was cut.
 
 ``obj`` is the heavy, unpicklable object the pieces need (CasADi functions and their interval
 tapes). In this process it is passed as it is. A worker of a cluster builds its own from a
-:class:`Recipe`: a small picklable description (the design, the gain) whose
+:class:`Recipe`: a small picklable description (the spec, the gain) whose
 :meth:`Recipe.build` makes the object anew, once per worker process (cached by
 :attr:`Recipe.key`).
 """
