@@ -94,6 +94,37 @@ class BoxBounds:
     cont_d: FloatArray  # (N, p+n) for the decrease bound
 
 
+def unique_rows(a: FloatArray) -> tuple[FloatArray, IntArray]:
+    """The distinct rows of ``a`` (N, k) in lexicographic order and, for every row, the
+    index of its distinct row: ``numpy.unique(a, axis=0, return_inverse=True)``, the same
+    arrays (rows compared as floats), by one ``lexsort`` of the columns (several times
+    faster than numpy's sort of the rows as structured items).
+
+    Parameters
+    ----------
+    a : numpy.ndarray
+        Shape (N, k), without NaN.
+
+    Returns
+    -------
+    rows : numpy.ndarray
+        Shape (U, k).
+    inverse : numpy.ndarray
+        Shape (N,), ``rows[inverse] == a``.
+    """
+    a = np.ascontiguousarray(a)
+    N = a.shape[0]
+    if N == 0:
+        return a.copy(), np.zeros(0, dtype=np.intp)
+    order = np.lexsort(a.T[::-1])
+    srt = a[order]
+    new = np.ones(N, dtype=bool)
+    new[1:] = (srt[1:] != srt[:-1]).any(axis=1)
+    inverse = np.empty(N, dtype=np.intp)
+    inverse[order] = np.cumsum(new) - 1
+    return srt[new], inverse
+
+
 def _row_cache(
     fns: TerminalFunctions,
     tag: bytes,
@@ -102,8 +133,7 @@ def _row_cache(
 ) -> tuple[FloatArray, ...]:
     """Per-row results of ``compute`` (a function of key rows, returning arrays with one
     leading row each), each distinct row computed once per :class:`TerminalFunctions`."""
-    uk, inv = np.unique(keys, axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
+    uk, inv = unique_rows(keys)
     names = [tag + row.tobytes() for row in uk]
     missing = [i for i, key in enumerate(names) if key not in fns.cache]
     if missing:
@@ -125,8 +155,7 @@ def _cached_eval(
     """``ev`` on the boxes ``[lo, hi]`` (N, d), each distinct box evaluated once per
     :class:`TerminalFunctions` (cache); ``±inf`` where a box leaves the domain."""
     d = lo.shape[1]
-    uk, inv = np.unique(np.hstack([lo, hi]), axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
+    uk, inv = unique_rows(np.hstack([lo, hi]))
     keys = [tag + row.tobytes() for row in uk]
     missing = [i for i, key in enumerate(keys) if key not in fns.cache]
     if missing:
@@ -281,8 +310,7 @@ def _region_hessians(
     u_s(y) + sKGξ)``, ``y ∈ Y_b`` (N, p), ``ξ ∈ [q]`` (N, n); each region once (cache)."""
     n, p = fns.n, fns.p
     N = ylo.shape[0]
-    uy, inv = np.unique(np.hstack([ylo, yhi]), axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
+    uy, inv = unique_rows(np.hstack([ylo, yhi]))
     wlo, whi, _, _ = fns.xu.enclose(uy[:, :p], uy[:, p:])
     rlo, rhi = _region(fns, wlo[inv], whi[inv], qlo, qhi, s)
     hlo, hhi = _cached_eval(fns, fns.hess, b"h" + np.array([s]).tobytes(), rlo, rhi)
@@ -394,8 +422,7 @@ def _point_values(
     h_out = np.full(P, INF)
     if P == 0:
         return c_out, h_out
-    uy, inv = np.unique(pts[:, :p], axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
+    uy, inv = unique_rows(pts[:, :p])
     mlo, mhi = fns.ms.point(uy)
     wlo, whi = fns.xu.point(uy)
     nn = n * n

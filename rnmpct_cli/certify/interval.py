@@ -36,6 +36,7 @@ the flags instead.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -47,6 +48,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy import special as _special
 
+from .native import NativeTape, native_library
 from .rounding import BoolArray, FloatArray
 from .rounding import clean as _clean
 from .rounding import down as _dn
@@ -749,6 +751,33 @@ _KIND_OF: dict[int, int] = {
     ca.OP_IF_ELSE_ZERO: _S_IFZ,
 }
 
+# the rules and step kinds the C interpreter of :mod:`.native` runs, by its names
+_NATIVE_RULES: dict[Any, str] = {
+    _neg: "neg",
+    _sq: "sq",
+    _sqrt: "sqrt",
+    _fabs: "fabs",
+    _sign: "sign",
+    _inv: "inv",
+    _mul: "mul",
+    _fmin: "fmin",
+    _fmax: "fmax",
+}
+_NATIVE_STEP_KINDS: dict[int, str] = {
+    _S_ADDC: "addc",
+    _S_MULC: "mulc",
+    _S_TWICE: "twice",
+    _S_SUBC: "subc",
+    _S_RSUBC: "rsubc",
+    _S_DIVC: "divc",
+    _S_RDIVC: "rdivc",
+    _S_ASSIGN: "assign",
+    _S_ADD: "add",
+    _S_SUB: "sub",
+    _S_DIV: "div",
+    _S_CONST: "const",
+}
+
 _SingRule = Callable[[_Val, _Val, _Val, _Val, float], _Val]
 _SING_RULES: dict[int, _SingRule] = {
     ca.OP_DIV: lambda al, ah, bl, bh, c: _contains_zero(bl, bh),
@@ -1093,6 +1122,73 @@ class IntervalEvaluator:
             steps.append((kind, rule, o, a, b, c, np.array(c), op, srule))
         return steps
 
+    def native_steps(self) -> list[tuple[str, int, int, int, float]] | None:
+        """The decoded tape as the C interpreter of :mod:`.native` reads it, or ``None`` if
+        it holds an instruction without a C rule (:data:`~.native.NATIVE_KINDS`).
+
+        Returns
+        -------
+        list of (name, out, a, b, c) or None
+            Per instruction: the rule's name, the destination slot (the output column for
+            an output), the first operand slot (the input column for an input), the second
+            operand slot (``-1`` for one operand) and the constant.
+        """
+        in_off = np.concatenate([[0], np.cumsum(self.nnz_in)]).astype(int)
+        out_off = np.concatenate([[0], np.cumsum(self.nnz_out)]).astype(int)
+        steps: list[tuple[str, int, int, int, float]] = []
+        for kind, rule, o, a, b, c, _c0, _op, _srule in self._steps:
+            if kind == _S_INPUT:
+                steps.append(("input", o, int(in_off[a]) + b, -1, 0.0))
+            elif kind == _S_OUTPUT:
+                steps.append(("output", int(out_off[o]) + b, a, -1, 0.0))
+            elif kind in (_S_UNARY, _S_BINARY):
+                name = _NATIVE_RULES.get(rule)
+                if name is None:
+                    return None
+                steps.append((name, o, a, b, c))
+            else:
+                name = _NATIVE_STEP_KINDS.get(kind)
+                if name is None:
+                    return None
+                steps.append((name, o, a, b, c))
+        return steps
+
+    @functools.cached_property
+    def _native(self) -> NativeTape | None:
+        """The tape for the C interpreter, if it has one and the interpreter is there."""
+        if native_library() is None:
+            return None
+        return NativeTape.of(self)
+
+    def _evaluate(
+        self,
+        los: list[FloatArray],
+        his: list[FloatArray],
+        n: int,
+        track: bool,
+        native: bool,
+    ) -> tuple[FloatArray, FloatArray, BoolArray, BoolArray]:
+        """Flat ``lo``, ``hi``, ``domain``, ``singular`` (N, total_out) of the checked
+        inputs, by the C interpreter when allowed and available, else by :meth:`_run`
+        (the same values bit for bit)."""
+        tape = self._native if native else None
+        if tape is not None:
+            dll = native_library()
+            if dll is not None:
+                flo = los[0] if len(los) == 1 else self._cat(los, n, float)
+                fhi = his[0] if len(his) == 1 else self._cat(his, n, float)
+                got = tape.run(dll, flo, fhi, track)
+                if got is not None:
+                    return got
+        sing = [np.zeros((n, m), dtype=bool) for m in self.nnz_out] if track else None
+        out_lo, out_hi, out_dom = self._run(los, his, n, sing)
+        return (
+            self._cat(out_lo, n, float),
+            self._cat(out_hi, n, float),
+            self._cat(out_dom, n, bool),
+            self._cat(sing, n, bool) if sing is not None else np.zeros((n, self.total_out), bool),
+        )
+
     def _run(
         self,
         los: list[FloatArray],
@@ -1230,6 +1326,7 @@ class IntervalEvaluator:
         hi_inputs: Sequence[npt.ArrayLike],
         *,
         return_domain: Literal[False] = ...,
+        native: bool = ...,
     ) -> tuple[list[FloatArray], list[FloatArray]]: ...
 
     @overload
@@ -1239,6 +1336,7 @@ class IntervalEvaluator:
         hi_inputs: Sequence[npt.ArrayLike],
         *,
         return_domain: Literal[True],
+        native: bool = ...,
     ) -> tuple[list[FloatArray], list[FloatArray], BoolArray]: ...
 
     def evaluate(
@@ -1247,6 +1345,7 @@ class IntervalEvaluator:
         hi_inputs: Sequence[npt.ArrayLike],
         *,
         return_domain: bool = False,
+        native: bool = True,
     ) -> (
         tuple[list[FloatArray], list[FloatArray]]
         | tuple[list[FloatArray], list[FloatArray], BoolArray]
@@ -1261,6 +1360,10 @@ class IntervalEvaluator:
         return_domain : bool, optional
             If False (default), raise :class:`IntervalDomainError` when a box leaves the
             domain of an operation. If True, return the per-box flags instead.
+        native : bool, optional
+            Use the compiled interpreter of :mod:`.native` where it is available and
+            runs every instruction of the tape (default); False: the numpy interpreter.
+            Both give the same values bit for bit.
 
         Returns
         -------
@@ -1271,11 +1374,10 @@ class IntervalEvaluator:
             valid on the part of the box where the function is defined.
         """
         los, his, n = self._check_inputs(lo_inputs, hi_inputs)
-        out_lo, out_hi, out_dom = self._run(los, his, n)
-        dom = np.zeros(n, dtype=bool)
-        for d in out_dom:
-            if d.shape[1]:
-                dom |= d.any(axis=1)
+        flo, fhi, fdom, _ = self._evaluate(los, his, n, False, native)
+        cuts = np.cumsum(self.nnz_out)[:-1]
+        out_lo, out_hi = np.split(flo, cuts, axis=1), np.split(fhi, cuts, axis=1)
+        dom = fdom.any(axis=1)
         if return_domain:
             return out_lo, out_hi, dom
         if dom.any():
@@ -1289,6 +1391,7 @@ class IntervalEvaluator:
         hi: npt.ArrayLike,
         *,
         return_domain: Literal[False] = ...,
+        native: bool = ...,
     ) -> tuple[FloatArray, FloatArray]: ...
 
     @overload
@@ -1298,6 +1401,7 @@ class IntervalEvaluator:
         hi: npt.ArrayLike,
         *,
         return_domain: Literal[True, "elementwise"],
+        native: bool = ...,
     ) -> tuple[FloatArray, FloatArray, BoolArray]: ...
 
     def evaluate_flat(
@@ -1306,6 +1410,7 @@ class IntervalEvaluator:
         hi: npt.ArrayLike,
         *,
         return_domain: bool | Literal["elementwise"] = False,
+        native: bool = True,
     ) -> tuple[FloatArray, FloatArray] | tuple[FloatArray, FloatArray, BoolArray]:
         """Like :meth:`evaluate` with all inputs/outputs concatenated in order.
 
@@ -1317,6 +1422,10 @@ class IntervalEvaluator:
             False: raise :class:`IntervalDomainError` on a domain violation. True: also
             return the (N,) per-box flags. ``"elementwise"``: also return flags of shape
             (N, total_out), one per output nonzero.
+        native : bool, optional
+            Use the compiled interpreter of :mod:`.native` where it is available and
+            runs every instruction of the tape (default); False: the numpy interpreter.
+            Both give the same values bit for bit.
 
         Returns
         -------
@@ -1326,10 +1435,7 @@ class IntervalEvaluator:
             Only if ``return_domain``: shape (N,) or (N, total_out), bool.
         """
         los_c, his_c, n = self._split_flat(lo, hi)
-        out_lo, out_hi, out_dom = self._run(los_c, his_c, n)
-        lo_out = self._cat(out_lo, n, float)
-        hi_out = self._cat(out_hi, n, float)
-        dom_el = self._cat(out_dom, n, bool)
+        lo_out, hi_out, dom_el, _ = self._evaluate(los_c, his_c, n, False, native)
         if return_domain == "elementwise":
             return lo_out, hi_out, dom_el
         dom = dom_el.any(axis=1)
@@ -1339,7 +1445,9 @@ class IntervalEvaluator:
             raise IntervalDomainError(dom)
         return lo_out, hi_out
 
-    def evaluate_flat_detailed(self, lo: npt.ArrayLike, hi: npt.ArrayLike) -> IntervalResult:
+    def evaluate_flat_detailed(
+        self, lo: npt.ArrayLike, hi: npt.ArrayLike, *, native: bool = True
+    ) -> IntervalResult:
         """Enclosure with per-output-nonzero domain and singularity flags (never raises
         :class:`IntervalDomainError`).
 
@@ -1347,6 +1455,10 @@ class IntervalEvaluator:
         ----------
         lo, hi : numpy.ndarray
             Shape (N, total_in).
+        native : bool, optional
+            Use the compiled interpreter of :mod:`.native` where it is available and
+            runs every instruction of the tape (default); False: the numpy interpreter.
+            Both give the same values bit for bit.
 
         Returns
         -------
@@ -1354,14 +1466,8 @@ class IntervalEvaluator:
             ``lo``, ``hi``, ``domain``, ``singular``, each of shape (N, total_out).
         """
         los_c, his_c, n = self._split_flat(lo, hi)
-        sing = [np.zeros((n, m), dtype=bool) for m in self.nnz_out]
-        out_lo, out_hi, out_dom = self._run(los_c, his_c, n, sing)
-        return IntervalResult(
-            lo=self._cat(out_lo, n, float),
-            hi=self._cat(out_hi, n, float),
-            domain=self._cat(out_dom, n, bool),
-            singular=self._cat(sing, n, bool),
-        )
+        lo_out, hi_out, dom, sing = self._evaluate(los_c, his_c, n, True, native)
+        return IntervalResult(lo=lo_out, hi=hi_out, domain=dom, singular=sing)
 
     @staticmethod
     def _cat(parts: list[npt.NDArray[np.generic]], n: int, dtype: type) -> npt.NDArray[Any]:

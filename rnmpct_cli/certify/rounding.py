@@ -182,11 +182,15 @@ def isum(lo: FloatArray, hi: FloatArray, axis: int) -> tuple[FloatArray, FloatAr
 def imul(
     al: FloatArray, ah: FloatArray, bl: FloatArray, bh: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
-    """Enclosure of ``[al, ah] · [bl, bh]`` (broadcasting)."""
+    """Enclosure of ``[al, ah] · [bl, bh]`` (broadcasting).
+
+    The four products are combined by ``numpy.minimum`` / ``numpy.maximum`` (NaN
+    propagates, as a reduction over the stacked products would; the two differ at most in
+    the sign of a zero, which the outward rounding erases: ``nextafter(±0, ·)`` agree)."""
     with np.errstate(invalid="ignore"):
-        p = np.stack(np.broadcast_arrays(al * bl, al * bh, ah * bl, ah * bh))
-    lo = np.min(p, axis=0)
-    hi = np.max(p, axis=0)
+        p1, p2, p3, p4 = al * bl, al * bh, ah * bl, ah * bh
+        lo = np.minimum(np.minimum(p1, p2), np.minimum(p3, p4))
+        hi = np.maximum(np.maximum(p1, p2), np.maximum(p3, p4))
     return clean(down(lo), up(hi))
 
 

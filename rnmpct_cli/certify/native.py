@@ -1,0 +1,551 @@
+"""A compiled tape interpreter for :class:`~.interval.IntervalEvaluator`: the same interval
+rules, in C, bit for bit.
+
+The numpy interpreter (``IntervalEvaluator._run``) walks the tape in Python and calls a
+few numpy functions per instruction over all N boxes; on the terminal certificates that is
+about 30 ns per box and instruction, most of it Python and ``nextafter`` passes. This
+module holds a small C interpreter of the same decoded tape (:data:`C_SOURCE`): one call
+evaluates all N boxes, in blocks of :data:`BLOCK` boxes so that the work vector of a block
+stays in cache, each instruction a tight loop over the block.
+
+Identical results
+-----------------
+Only instructions whose numpy rule is a fixed sequence of IEEE 754 operations are
+interpreted in C (:data:`NATIVE_KINDS`: ``+ − · /`` and ``sqrt``, all correctly rounded,
+the constant forms, ``neg``, ``sq``, ``fabs``, ``sign``, ``inv``, ``fmin``, ``fmax``,
+inputs, constants, outputs); a tape holding any other instruction (library functions such
+as ``exp``, powers, ``if_else``) keeps the numpy interpreter. Each C rule performs the
+numpy rule's operations in the same order, with
+
+* ``nextafter`` done on the bit pattern exactly as ``numpy.nextafter`` (checked on load);
+* ``numpy.minimum`` / ``numpy.maximum`` as ``(a < b || a ≠ a) ? a : b`` /
+  ``(a > b || a ≠ a) ? a : b`` (NaN propagates; of two equal values the second, as numpy
+  does for signed zeros);
+* the domain and singularity flags of every work slot or-ed as the numpy interpreter does.
+
+The library is compiled without floating-point contraction and without fast-math
+(``-ffp-contract=off``, :data:`CFLAGS`), so the compiler keeps every operation as
+written. After loading, the kernel must reproduce the numpy interpreter bit for bit on
+random boxes of a test tape that uses every native rule (bounds, domain and singularity
+flags, with zeros, infinities and signed zeros among the inputs); otherwise it is not
+used. Hence the certificates do not depend on whether a C compiler is present: without
+one (or when the check fails) every tape runs in numpy, with the same values.
+
+Cache: the library is built once per machine (about 3 s), in the cache directory of the
+controller's compiled functions (``$RNMPCT_CACHE_DIR``, else ``$XDG_CACHE_HOME/rnmpct``,
+else ``~/.cache/rnmpct``), under a name derived from the SHA-256 of the
+source, the compiler and its flags (written atomically: concurrent processes may race,
+with the same content).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from .rounding import BoolArray, FloatArray
+
+__all__ = [
+    "BLOCK",
+    "CFLAGS",
+    "C_SOURCE",
+    "NATIVE_KINDS",
+    "NativeTape",
+    "check_function",
+    "native_library",
+]
+
+#: Boxes per block of the C interpreter (the block's work vector: ``n_work·BLOCK·18`` bytes).
+BLOCK = 128
+
+#: Compiler flags: IEEE semantics kept (no contraction into FMA, no fast-math).
+CFLAGS = ("-O3", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared")
+
+# the opcode names, in the order of the C enum of :data:`C_SOURCE`
+_OPCODE_NAMES = (
+    "addc",
+    "mulc",
+    "twice",
+    "subc",
+    "rsubc",
+    "divc",
+    "rdivc",
+    "assign",
+    "neg",
+    "sq",
+    "sqrt",
+    "fabs",
+    "sign",
+    "inv",
+    "add",
+    "sub",
+    "div",
+    "mul",
+    "fmin",
+    "fmax",
+    "input",
+    "const",
+    "output",
+)
+
+#: Names of the instructions the C interpreter runs (the constant forms of the decoded
+#: tape, the unary and binary rules by the name of their numpy rule).
+NATIVE_KINDS: frozenset[str] = frozenset(_OPCODE_NAMES)
+
+C_SOURCE = r"""
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+enum { ADDC, MULC, TWICE, SUBC, RSUBC, DIVC, RDIVC, ASSIGN, NEG, SQ, SQRT, FABS, SIGN,
+       INV, ADD, SUB, DIV, MUL, FMIN, FMAX, INPUT, CONST, OUTPUT };
+
+/* numpy.nextafter(x, +inf), bit for bit, without branches (as rounding.up): +inf -> MAX,
+ * -0 -> +0 (same successors), then the integer successor of the pattern: +1 for x >= +0,
+ * -1 (magnitude one smaller) for x < 0; a NaN stays a NaN */
+static inline double nup(double x) {
+    int64_t i;
+    double y = x > 1.7976931348623157e308 ? 1.7976931348623157e308 : x;
+    y = y + 0.0;
+    memcpy(&i, &y, 8);
+    i += i < 0 ? -1 : 1;
+    memcpy(&y, &i, 8);
+    return y;
+}
+/* numpy.nextafter(x, -inf) = -nextafter(-x, +inf) */
+static inline double ndn(double x) { return -nup(-x); }
+/* numpy.minimum / numpy.maximum: NaN propagates; of equal values the second */
+static inline double mn(double a, double b) { return (a < b || a != a) ? a : b; }
+static inline double mx(double a, double b) { return (a > b || a != a) ? a : b; }
+/* numpy.fmin / numpy.fmax: NaN ignored (only used before rounding: zeros' sign moot) */
+static inline double fmn(double a, double b) { return (a < b || b != b) ? a : b; }
+static inline double fmx(double a, double b) { return (a > b || b != b) ? a : b; }
+/* rounding.mig, rounding.mag */
+static inline double mig(double l, double h) { return l > 0.0 ? l : (h < 0.0 ? -h : 0.0); }
+static inline double mag(double l, double h) { return mx(-l, h); }
+static inline double sgn(double x) {
+    return x > 0.0 ? 1.0 : (x < 0.0 ? -1.0 : (x == 0.0 ? 0.0 : x));
+}
+
+/*
+ * Runs the tape over N boxes. Steps: op[k], o[k] (work slot; for OUTPUT the output
+ * column), a[k] (work slot; for INPUT the input column), b[k], c[k] (constant).
+ * in_lo, in_hi: (N, n_in) row-major; out_lo, out_hi, out_dom, out_sing: (N, n_out),
+ * zero-initialised by the caller. track: compute the singularity flags.
+ * Returns 0, or 1 if the work vector could not be allocated.
+ */
+int rnmpct_tape_run(int n_steps, const int *op, const int *o, const int *a, const int *b,
+                    const double *c, int n_work, long N, int block,
+                    const double *in_lo, const double *in_hi, int n_in,
+                    double *out_lo, double *out_hi, unsigned char *out_dom,
+                    unsigned char *out_sing, int n_out, int track) {
+    size_t W = (size_t)n_work * (size_t)block;
+    double *wl = malloc(W * sizeof(double));
+    double *wh = malloc(W * sizeof(double));
+    unsigned char *wf = calloc(W, 1);
+    unsigned char *ws = calloc(W, 1);
+    if (!wl || !wh || !wf || !ws) { free(wl); free(wh); free(wf); free(ws); return 1; }
+    for (long i0 = 0; i0 < N; i0 += block) {
+        int B = (int)((N - i0) < block ? (N - i0) : block);
+        for (int k = 0; k < n_steps; ++k) {
+            int K = op[k];
+            double cc = c[k];
+            if (K == OUTPUT) {
+                const double *sl = wl + (size_t)a[k] * block, *sh = wh + (size_t)a[k] * block;
+                const unsigned char *sf = wf + (size_t)a[k] * block;
+                const unsigned char *ss = ws + (size_t)a[k] * block;
+                for (int j = 0; j < B; ++j) {
+                    size_t e = (size_t)(i0 + j) * n_out + o[k];
+                    out_lo[e] = sl[j];
+                    out_hi[e] = sh[j];
+                    out_dom[e] = sf[j];
+                    if (track) out_sing[e] = ss[j];
+                }
+                continue;
+            }
+            double *dl = wl + (size_t)o[k] * block, *dh = wh + (size_t)o[k] * block;
+            unsigned char *df = wf + (size_t)o[k] * block, *ds = ws + (size_t)o[k] * block;
+            if (K == INPUT) {
+                for (int j = 0; j < B; ++j) {
+                    size_t e = (size_t)(i0 + j) * n_in + a[k];
+                    dl[j] = in_lo[e];
+                    dh[j] = in_hi[e];
+                    df[j] = 0;
+                    ds[j] = 0;
+                }
+                continue;
+            }
+            if (K == CONST) {
+                double lo = cc, hi = cc;
+                unsigned char f = 0;
+                if (cc != cc) { lo = -INFINITY; hi = INFINITY; f = 1; }
+                else if (cc == INFINITY) { lo = 1.7976931348623157e308; }
+                else if (cc == -INFINITY) { hi = -1.7976931348623157e308; }
+                for (int j = 0; j < B; ++j) { dl[j] = lo; dh[j] = hi; df[j] = f; ds[j] = 0; }
+                continue;
+            }
+            const double *al = wl + (size_t)a[k] * block, *ah = wh + (size_t)a[k] * block;
+            const unsigned char *af = wf + (size_t)a[k] * block;
+            const unsigned char *as = ws + (size_t)a[k] * block;
+            int two = K >= ADD && K <= FMAX;
+            const double *bl = two ? wl + (size_t)b[k] * block : al;
+            const double *bh = two ? wh + (size_t)b[k] * block : ah;
+            const unsigned char *bf = two ? wf + (size_t)b[k] * block : af;
+            const unsigned char *bs = two ? ws + (size_t)b[k] * block : as;
+            /* one loop per rule: the rule's operations on box j of the block */
+#define RULE(...)                                                                    \
+    for (int j = 0; j < B; ++j) {                                                    \
+        double xl = al[j], xh = ah[j], yl = bl[j], yh = bh[j], lo, hi;               \
+        unsigned char f = af[j] | bf[j], s = as[j] | bs[j];                           \
+        (void)yl; (void)yh;                                                          \
+        __VA_ARGS__                                                                  \
+        dl[j] = lo; dh[j] = hi; df[j] = f; ds[j] = s;                                \
+    }                                                                                \
+    break;
+            switch (K) {
+            case ADDC: RULE(lo = ndn(xl + cc); hi = nup(xh + cc);)
+            case MULC:
+                if (cc > 0.0) { RULE(lo = ndn(xl * cc); hi = nup(xh * cc);) }
+                else if (cc == 0.0) { RULE(lo = 0.0; hi = 0.0;) }
+                else { RULE(lo = ndn(xh * cc); hi = nup(xl * cc);) }
+                break;
+            case TWICE: RULE(lo = ndn(2.0 * xl); hi = nup(2.0 * xh);)
+            case SUBC: RULE(lo = ndn(xl - cc); hi = nup(xh - cc);)
+            case RSUBC: RULE(lo = ndn(cc - xh); hi = nup(cc - xl);)
+            case DIVC:
+                if (cc > 0.0) { RULE(lo = ndn(xl / cc); hi = nup(xh / cc);) }
+                else { RULE(lo = ndn(xh / cc); hi = nup(xl / cc);) }
+                break;
+            case RDIVC:
+                RULE({
+                    int z = (xl <= 0.0) && (xh >= 0.0);
+                    double q1, q2;
+                    if (cc >= 0.0) { q1 = cc / xh; q2 = cc / xl; }
+                    else { q1 = cc / xl; q2 = cc / xh; }
+                    if (cc == 0.0) { q1 = 0.0; q2 = 0.0; }
+                    else { q1 = ndn(q1); q2 = nup(q2); }
+                    lo = z ? -INFINITY : q1;
+                    hi = z ? INFINITY : q2;
+                    s |= (unsigned char)z;
+                })
+            case ASSIGN: RULE(lo = xl; hi = xh;)
+            case NEG: RULE(lo = -xh; hi = -xl;)
+            case SQ:
+                RULE({
+                    double mi = mig(xl, xh), ma = mag(xl, xh);
+                    lo = mx(ndn(mi * mi), 0.0);
+                    hi = nup(ma * ma);
+                })
+            case SQRT:
+                RULE({
+                    f |= (unsigned char)(xl < 0.0);
+                    lo = mx(ndn(sqrt(mx(xl, 0.0))), 0.0);
+                    hi = nup(sqrt(mx(xh, 0.0)));
+                })
+            case FABS: RULE(lo = mig(xl, xh); hi = mag(xl, xh);)
+            case SIGN: RULE(lo = sgn(xl); hi = sgn(xh);)
+            case INV:
+                RULE({
+                    int z = (xl <= 0.0) && (xh >= 0.0);
+                    lo = z ? -INFINITY : ndn(1.0 / xh);
+                    hi = z ? INFINITY : nup(1.0 / xl);
+                    s |= (unsigned char)z;
+                })
+            case ADD: RULE(lo = ndn(xl + yl); hi = nup(xh + yh);)
+            case SUB: RULE(lo = ndn(xl - yh); hi = nup(xh - yl);)
+            case DIV:
+                RULE({
+                    int z = (yl <= 0.0) && (yh >= 0.0);
+                    double q1 = xl / yl, q2 = xl / yh, q3 = xh / yl, q4 = xh / yh;
+                    lo = mn(mn(q1, q2), mn(q3, q4));
+                    hi = mx(mx(q1, q2), mx(q3, q4));
+                    if (lo != lo) lo = -INFINITY;
+                    if (hi != hi) hi = INFINITY;
+                    lo = z ? -INFINITY : ndn(lo);
+                    hi = z ? INFINITY : nup(hi);
+                    s |= (unsigned char)z;
+                })
+            case MUL:
+                RULE({
+                    double p1 = xl * yl, p2 = xl * yh, p3 = xh * yl, p4 = xh * yh;
+                    lo = fmn(fmn(p1, p2), fmn(p3, p4));
+                    hi = fmx(fmx(p1, p2), fmx(p3, p4));
+                    if (lo != lo) { lo = 0.0; hi = 0.0; }
+                    lo = ndn(lo);
+                    hi = nup(hi);
+                })
+            case FMIN: RULE(lo = mn(xl, yl); hi = mn(xh, yh);)
+            case FMAX: RULE(lo = mx(xl, yl); hi = mx(xh, yh);)
+            default: RULE(lo = -INFINITY; hi = INFINITY; f = 1;)
+            }
+#undef RULE
+        }
+    }
+    free(wl); free(wh); free(wf); free(ws);
+    return 0;
+}
+"""
+
+
+def _cache_dir() -> Path:
+    """``$RNMPCT_CACHE_DIR``, else ``$XDG_CACHE_HOME/rnmpct``, else ``~/.cache/rnmpct``: the
+    directory of the online controller's compiled libraries too (certify/ does not
+    import control/)."""
+    env = os.environ.get("RNMPCT_CACHE_DIR")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "rnmpct"
+
+
+def _compiler() -> str | None:
+    for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if name and shutil.which(name):
+            return name
+    return None
+
+
+def _library_path(cc: str) -> Path:
+    key = hashlib.sha256("\0".join([C_SOURCE, cc, *CFLAGS]).encode()).hexdigest()[:24]
+    return _cache_dir() / f"rnmpct_tape_{key}.so"
+
+
+def _build(lib: Path, cc: str, timeout: float = 120.0) -> bool:
+    """Compile :data:`C_SOURCE` into ``lib`` (atomically); False on any failure."""
+    try:
+        lib.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=lib.parent, prefix=".build-") as tmp:
+            c_file = Path(tmp) / "rnmpct_tape.c"
+            c_file.write_text(C_SOURCE)
+            out = Path(tmp) / lib.name
+            subprocess.run(
+                [cc, *CFLAGS, str(c_file), "-o", str(out), "-lm"],
+                check=True,
+                capture_output=True,
+                timeout=timeout,
+            )
+            os.replace(out, lib)
+    except (OSError, subprocess.SubprocessError):
+        return False
+    return True
+
+
+@functools.cache
+def native_library() -> ctypes.CDLL | None:
+    """The compiled interpreter (built on first use, cached on disk), or ``None`` without a
+    C compiler, on a build or load failure, or when it does not reproduce the numpy
+    interpreter bit for bit (:func:`_self_check`).
+
+    Returns
+    -------
+    ctypes.CDLL or None
+        Its function ``rnmpct_tape_run``; ctypes releases the GIL during the call.
+    """
+    cc = _compiler()
+    if cc is None:
+        return None
+    lib = _library_path(cc)
+    if not lib.exists() and not _build(lib, cc):
+        return None
+    try:
+        dll = ctypes.CDLL(str(lib))
+        fn = dll.rnmpct_tape_run
+    except (OSError, AttributeError):
+        return None
+    fn.restype = ctypes.c_int
+    fn.argtypes = [
+        ctypes.c_int,
+        *([ctypes.c_void_p] * 5),
+        ctypes.c_int,
+        ctypes.c_long,
+        ctypes.c_int,
+        ctypes.c_void_p,
+        ctypes.c_void_p,
+        ctypes.c_int,
+        *([ctypes.c_void_p] * 4),
+        ctypes.c_int,
+        ctypes.c_int,
+    ]
+    return dll if _self_check(dll) else None
+
+
+def check_function() -> ca.Function:
+    """An SX function whose tape uses every rule of the C interpreter (the self-check of
+    :func:`native_library` and the tests).
+
+    Returns
+    -------
+    casadi.Function
+        ``x`` (3) -> one output of 26 entries.
+    """
+    x = ca.SX.sym("x", 3)
+    x0, x1, x2 = x[0], x[1], x[2]
+    inf = ca.SX(np.inf)
+    terms = [
+        x0 + 1.5,
+        2.5 * x1,
+        -3.0 * x2,
+        x0 + x0,
+        x1 - 0.7,
+        0.3 - x2,
+        x0 / 4.0,
+        x1 / -3.0,
+        2.0 / x2,
+        -2.0 / x0,
+        -x1,
+        x2 * x2,
+        ca.sqrt(x0),
+        ca.fabs(x1),
+        ca.sign(x2),
+        1.0 / x0,
+        x0 + x1,
+        x1 - x2,
+        x0 * x2,
+        x1 / x0,
+        ca.fmin(x0, x2),
+        ca.fmax(x1, x2),
+        ca.sqrt(x0 * x1 + x2 * x2) / (x0 - x2),
+        x0 * inf,
+        x1 - inf,
+        ca.fabs(x0 * x1) * ca.sign(x0 - x1),
+    ]
+    return ca.Function("native_check", [x], [ca.vertcat(*terms)])
+
+
+def _self_check(dll: ctypes.CDLL) -> bool:
+    """The kernel reproduces the numpy interpreter bit for bit on a tape using every native
+    rule (random boxes with zeros, signed zeros, infinities and sign changes)."""
+    from .interval import IntervalEvaluator
+
+    ev = IntervalEvaluator(check_function())
+    rng = np.random.default_rng(12345)
+    n = 512
+    pool = np.array([0.0, -0.0, 1.0, -1.0, 2.5, -3.0, np.inf, -np.inf, 1e-310, -1e-310])
+    lo = rng.uniform(-2.0, 2.0, (n, ev.total_in))
+    lo = np.where(rng.random(lo.shape) < 0.3, rng.choice(pool, lo.shape), lo)
+    hi = lo + np.where(rng.random(lo.shape) < 0.3, 0.0, rng.exponential(1.0, lo.shape))
+    hi = np.where(np.isnan(hi), np.inf, hi)
+    lo = np.where(lo == np.inf, np.finfo(float).max, lo)
+    hi = np.where(hi == -np.inf, -np.finfo(float).max, hi)
+    tape = NativeTape.of(ev)
+    if tape is None:
+        return False
+    got = tape.run(dll, lo, hi, True)
+    want = ev.evaluate_flat_detailed(lo, hi, native=False)
+    return got is not None and all(
+        np.array_equal(g.view(np.uint8), w.view(np.uint8))
+        for g, w in zip(got, (want.lo, want.hi, want.domain, want.singular), strict=True)
+    )
+
+
+class NativeTape:
+    """A decoded tape in the arrays of the C interpreter.
+
+    Parameters
+    ----------
+    op, out, a, b : numpy.ndarray
+        Shape (n_steps,), int32: opcode, destination slot (output column for an output),
+        first operand slot (input column for an input), second operand slot.
+    c : numpy.ndarray
+        Shape (n_steps,): the constants.
+    n_work : int
+        Work slots.
+    n_in, n_out : int
+        Total input / output nonzeros (columns of the flat boxes).
+    """
+
+    def __init__(
+        self,
+        op: np.ndarray,
+        out: np.ndarray,
+        a: np.ndarray,
+        b: np.ndarray,
+        c: FloatArray,
+        n_work: int,
+        n_in: int,
+        n_out: int,
+    ) -> None:
+        self.op, self.out, self.a, self.b, self.c = op, out, a, b, c
+        self.n_work, self.n_in, self.n_out = n_work, n_in, n_out
+
+    @classmethod
+    def of(cls, ev: object) -> NativeTape | None:
+        """The tape of an :class:`~.interval.IntervalEvaluator`, or ``None`` if it holds an
+        instruction outside :data:`NATIVE_KINDS`.
+
+        Parameters
+        ----------
+        ev : IntervalEvaluator
+            The evaluator (its ``native_steps()``).
+        """
+        steps = ev.native_steps()  # type: ignore[attr-defined]
+        if steps is None:
+            return None
+        codes = {name: i for i, name in enumerate(_OPCODE_NAMES)}
+        op = np.array([codes[s[0]] for s in steps], dtype=np.int32)
+        out = np.array([s[1] for s in steps], dtype=np.int32)
+        a = np.array([s[2] for s in steps], dtype=np.int32)
+        b = np.array([s[3] for s in steps], dtype=np.int32)
+        c = np.array([s[4] for s in steps], dtype=np.float64)
+        return cls(op, out, a, b, c, ev.n_work, ev.total_in, ev.total_out)  # type: ignore[attr-defined]
+
+    def run(
+        self, dll: ctypes.CDLL, lo: FloatArray, hi: FloatArray, track: bool
+    ) -> tuple[FloatArray, FloatArray, BoolArray, BoolArray] | None:
+        """Evaluate N boxes.
+
+        Parameters
+        ----------
+        dll : ctypes.CDLL
+            :func:`native_library`.
+        lo, hi : numpy.ndarray
+            Shape (N, n_in): the boxes (checked by the caller).
+        track : bool
+            Also compute the singularity flags (all False otherwise).
+
+        Returns
+        -------
+        tuple of numpy.ndarray or None
+            ``lo``, ``hi`` (N, n_out), ``domain``, ``singular`` (N, n_out, bool); ``None``
+            if the kernel could not allocate its work vector.
+        """
+        lo = np.ascontiguousarray(lo, dtype=np.float64)
+        hi = np.ascontiguousarray(hi, dtype=np.float64)
+        N = lo.shape[0]
+        olo = np.zeros((N, self.n_out))
+        ohi = np.zeros((N, self.n_out))
+        dom = np.zeros((N, self.n_out), dtype=np.bool_)
+        sing = np.zeros((N, self.n_out), dtype=np.bool_)
+        rc = dll.rnmpct_tape_run(
+            int(self.op.size),
+            self.op.ctypes.data,
+            self.out.ctypes.data,
+            self.a.ctypes.data,
+            self.b.ctypes.data,
+            self.c.ctypes.data,
+            int(max(self.n_work, 1)),
+            int(N),
+            BLOCK,
+            lo.ctypes.data,
+            hi.ctypes.data,
+            int(self.n_in),
+            olo.ctypes.data,
+            ohi.ctypes.data,
+            dom.ctypes.data,
+            sing.ctypes.data,
+            int(self.n_out),
+            int(bool(track)),
+        )
+        if rc != 0:
+            return None
+        return olo, ohi, dom, sing
