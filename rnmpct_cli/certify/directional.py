@@ -294,8 +294,27 @@ def _cone_beta(
     region of the cone (``∂²_ξ ê = s P^{1/2}[G ∇²φ_j G]_j``); ``β = ‖(λ_max(|A_i|))_i‖``.
     """
     qlo, qhi = _quantize_out(np.minimum(zlo, 0.0), np.maximum(zhi, 0.0), 0.125)
+    uk, inv = _regions(fns, ylo, yhi, qlo, qhi)
+    return _beta(_region_xi_hessian_mag(fns, uk, s))[inv]
+
+
+def _regions(
+    fns: TerminalFunctions, ylo: FloatArray, yhi: FloatArray, qlo: FloatArray, qhi: FloatArray
+) -> tuple[FloatArray, IntArray]:
+    """The distinct regions ``(Y_b, [q])`` of the items (U, 2p+2n) and each item's region
+    (N,): the quantized regions repeat, and everything computed from a region alone is
+    computed once per region (per item it is the same, row by row)."""
+    return unique_rows(np.hstack([ylo, yhi, qlo, qhi]))
+
+
+def _region_xi_hessian_mag(fns: TerminalFunctions, uk: FloatArray, s: float) -> FloatArray:
+    """:func:`_xi_hessian_mag` of :func:`_region_hessians` on the regions ``uk``
+    (U, 2p+2n) of :func:`_regions`: (U, n, n, n)."""
+    n, p = fns.n, fns.p
+    ylo, yhi = uk[:, :p], uk[:, p : 2 * p]
+    qlo, qhi = uk[:, 2 * p : 2 * p + n], uk[:, 2 * p + n :]
     hlo, hhi = _region_hessians(fns, ylo, yhi, qlo, qhi, s)
-    return _beta(_xi_hessian_mag(fns, hlo, hhi, s))
+    return _xi_hessian_mag(fns, hlo, hhi, s)
 
 
 def _region_hessians(
@@ -372,8 +391,8 @@ def _ehat_second_derivatives(
     out = np.empty((N, n, d, d))
     # ξξ block over the box region (quantized outward so that items share regions)
     qlo, qhi = _quantize_out(zlo, zhi, 0.125)
-    hlo, hhi = _region_hessians(fns, ylo, yhi, qlo, qhi, s)
-    out[:, :, p:, p:] = _xi_hessian_mag(fns, hlo, hhi, s)
+    uk, inv = _regions(fns, ylo, yhi, qlo, qhi)
+    out[:, :, p:, p:] = _region_xi_hessian_mag(fns, uk, s)[inv]
     # mixed and yy blocks from the y-derivatives of ∇²φ on the cone
     Dlo, Dhi, D2lo, D2hi = _cone_derivatives(fns, ylo, yhi, s)
     vlo, vhi = imatvec(fns.G[None], fns.G[None], zlo, zhi)  # v = Gξ
