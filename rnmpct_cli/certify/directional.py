@@ -95,6 +95,37 @@ class BoxBounds:
     cont_d: FloatArray  # (N, p+n) for the decrease bound
 
 
+def unique_rows(a: FloatArray) -> tuple[FloatArray, IntArray]:
+    """The distinct rows of ``a`` (N, k) in lexicographic order and, for every row, the
+    index of its distinct row: ``numpy.unique(a, axis=0, return_inverse=True)``, the same
+    arrays (rows compared as floats), by one ``lexsort`` of the columns (several times
+    faster than numpy's sort of the rows as structured items).
+
+    Parameters
+    ----------
+    a : numpy.ndarray
+        Shape (N, k), without NaN.
+
+    Returns
+    -------
+    rows : numpy.ndarray
+        Shape (U, k).
+    inverse : numpy.ndarray
+        Shape (N,), ``rows[inverse] == a``.
+    """
+    a = np.ascontiguousarray(a)
+    N = a.shape[0]
+    if N == 0:
+        return a.copy(), np.zeros(0, dtype=np.intp)
+    order = np.lexsort(a.T[::-1])
+    srt = a[order]
+    new = np.ones(N, dtype=bool)
+    new[1:] = (srt[1:] != srt[:-1]).any(axis=1)
+    inverse = np.empty(N, dtype=np.intp)
+    inverse[order] = np.cumsum(new) - 1
+    return srt[new], inverse
+
+
 def _row_cache(
     fns: TerminalFunctions,
     tag: bytes,
@@ -103,8 +134,7 @@ def _row_cache(
 ) -> tuple[FloatArray, ...]:
     """Per-row results of ``compute`` (a function of key rows, returning arrays with one
     leading row each), each distinct row computed once per :class:`TerminalFunctions`."""
-    uk, inv = np.unique(keys, axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
+    uk, inv = unique_rows(keys)
     names = [tag + row.tobytes() for row in uk]
     missing = [i for i, key in enumerate(names) if key not in fns.cache]
     if missing:
@@ -126,8 +156,7 @@ def _cached_eval(
     """``ev`` on the boxes ``[lo, hi]`` (N, d), each distinct box evaluated once per
     :class:`TerminalFunctions` (cache); ``±inf`` where a box leaves the domain."""
     d = lo.shape[1]
-    uk, inv = np.unique(np.hstack([lo, hi]), axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
+    uk, inv = unique_rows(np.hstack([lo, hi]))
     keys = [tag + row.tobytes() for row in uk]
     missing = [i for i, key in enumerate(keys) if key not in fns.cache]
     if missing:
@@ -266,8 +295,27 @@ def _cone_beta(
     region of the cone (``∂²_ξ ê = s P^{1/2}[G ∇²φ_j G]_j``); ``β = ‖(λ_max(|A_i|))_i‖``.
     """
     qlo, qhi = _quantize_out(np.minimum(zlo, 0.0), np.maximum(zhi, 0.0), 0.125)
+    uk, inv = _regions(fns, ylo, yhi, qlo, qhi)
+    return _beta(_region_xi_hessian_mag(fns, uk, s))[inv]
+
+
+def _regions(
+    fns: TerminalFunctions, ylo: FloatArray, yhi: FloatArray, qlo: FloatArray, qhi: FloatArray
+) -> tuple[FloatArray, IntArray]:
+    """The distinct regions ``(Y_b, [q])`` of the items (U, 2p+2n) and each item's region
+    (N,): the quantized regions repeat, and everything computed from a region alone is
+    computed once per region (per item it is the same, row by row)."""
+    return unique_rows(np.hstack([ylo, yhi, qlo, qhi]))
+
+
+def _region_xi_hessian_mag(fns: TerminalFunctions, uk: FloatArray, s: float) -> FloatArray:
+    """:func:`_xi_hessian_mag` of :func:`_region_hessians` on the regions ``uk``
+    (U, 2p+2n) of :func:`_regions`: (U, n, n, n)."""
+    n, p = fns.n, fns.p
+    ylo, yhi = uk[:, :p], uk[:, p : 2 * p]
+    qlo, qhi = uk[:, 2 * p : 2 * p + n], uk[:, 2 * p + n :]
     hlo, hhi = _region_hessians(fns, ylo, yhi, qlo, qhi, s)
-    return _beta(_xi_hessian_mag(fns, hlo, hhi, s))
+    return _xi_hessian_mag(fns, hlo, hhi, s)
 
 
 def _region_hessians(
@@ -282,8 +330,7 @@ def _region_hessians(
     u_s(y) + sKGξ)``, ``y ∈ Y_b`` (N, p), ``ξ ∈ [q]`` (N, n); each region once (cache)."""
     n, p = fns.n, fns.p
     N = ylo.shape[0]
-    uy, inv = np.unique(np.hstack([ylo, yhi]), axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
+    uy, inv = unique_rows(np.hstack([ylo, yhi]))
     wlo, whi, _, _ = fns.xu.enclose(uy[:, :p], uy[:, p:])
     rlo, rhi = _region(fns, wlo[inv], whi[inv], qlo, qhi, s)
     hlo, hhi = _cached_eval(fns, fns.hess, b"h" + np.array([s]).tobytes(), rlo, rhi)
@@ -345,8 +392,8 @@ def _ehat_second_derivatives(
     out = np.empty((N, n, d, d))
     # ξξ block over the box region (quantized outward so that items share regions)
     qlo, qhi = _quantize_out(zlo, zhi, 0.125)
-    hlo, hhi = _region_hessians(fns, ylo, yhi, qlo, qhi, s)
-    out[:, :, p:, p:] = _xi_hessian_mag(fns, hlo, hhi, s)
+    uk, inv = _regions(fns, ylo, yhi, qlo, qhi)
+    out[:, :, p:, p:] = _region_xi_hessian_mag(fns, uk, s)[inv]
     # mixed and yy blocks from the y-derivatives of ∇²φ on the cone
     Dlo, Dhi, D2lo, D2hi = _cone_derivatives(fns, ylo, yhi, s)
     vlo, vhi = imatvec(fns.G[None], fns.G[None], zlo, zhi)  # v = Gξ
@@ -395,8 +442,7 @@ def _point_values(
     h_out = np.full(P, INF)
     if P == 0:
         return c_out, h_out
-    uy, inv = np.unique(pts[:, :p], axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
+    uy, inv = unique_rows(pts[:, :p])
     mlo, mhi = fns.ms.point(uy)
     wlo, whi = fns.xu.point(uy)
     nn = n * n
