@@ -49,6 +49,8 @@ from .types import ControllerOptions, SolveStatus, StepResult, choose_shooting
 #: IPOPT cold starts remembered by :meth:`TrackingMPC._call` (the oldest is dropped).
 _MEMO_SIZE = 16
 
+_F64 = np.dtype(np.float64)
+
 
 class _Solve(NamedTuple):
     """The unpacked output of one wrapped solver call (a tuple: cheap to make per step)."""
@@ -177,6 +179,7 @@ class TrackingMPC:
         self._fun: InPlace
         self._fun_ipopt: InPlace | None = None
         self._p1_memo: dict[bytes, tuple[np.ndarray, int]] = {}
+        self._cold_memo: dict[bytes, np.ndarray] = {}
         self._p1: Phase1 | None = None  # the phase-1 problem, built on first use
         self.reset()
 
@@ -342,7 +345,19 @@ class TrackingMPC:
 
     def _cold_guess(self, x: np.ndarray) -> np.ndarray:
         """y_s: the current output projected on Y_t (pulled 2 % toward its centre); v_j = u_s;
-        x̂ by the prestabilised nominal rollout, clipped to X."""
+        x̂ by the prestabilised nominal rollout, clipped to X. A function of ``x`` and the
+        design only, remembered by ``x`` (every run of a sweep starts at the same x0)."""
+        key = x.tobytes()
+        z = self._cold_memo.get(key)
+        if z is None:
+            z = self._cold_guess_at(x)
+            if len(self._cold_memo) >= _MEMO_SIZE:  # bounded: drop the oldest entry
+                del self._cold_memo[next(iter(self._cold_memo))]
+            self._cold_memo[key] = z
+        return z.copy()
+
+    def _cold_guess_at(self, x: np.ndarray) -> np.ndarray:
+        """The cold guess of :meth:`_cold_guess`, computed."""
         d = self.data
         u_mid = 0.5 * (d.u_min + d.u_max)
         y_now = np.asarray(self.plant.h(x, u_mid), float).reshape(-1)
@@ -394,10 +409,9 @@ class TrackingMPC:
         y_t: np.ndarray,
     ) -> _Solve:
         """One wrapped solver call from ``guess = (z0, lam_x0, lam_g0)``; never raises."""
-        lay, a = self.layout, self.layout.arg.slices
+        lay = self.layout
         arg = fun.ins[0]
-        arg[a["z"]], arg[a["lam_x"]], arg[a["lam_g"]] = guess
-        arg[a["x"]], arg[a["y_t"]] = x, y_t
+        np.concatenate((*guess, x, y_t), out=arg)  # the blocks of layout.arg, in order
         key = arg.tobytes() if fun is self._fun_ipopt else None
         t0 = time.perf_counter()
         try:
@@ -424,17 +438,20 @@ class TrackingMPC:
         have, and the iterations, seconds and message of all the calls. Cold starts go to
         IPOPT directly: it copes with the poor initial guess far better than the SQP with
         an indefinite Hessian."""
-        guess = self._guess(x)
         rescue = self.options.rescue_with_ipopt and self.options.solver != "ipopt"
         if self._plan is None and rescue:
-            infeasible, p_it, p_dt, p_msg = self._phase1(guess[0], x, y_t)
+            # the cold guess only where it is used: the run's first phase-1 start, IPOPT
+            z0 = self._cold_guess(x) if self._p1_z is None else None
+            infeasible, p_it, p_dt, p_msg = self._phase1(z0, x, y_t)
             if infeasible:
                 reason = SolveStatus.FALLBACK_SOLVER_FAILED
                 return _failed_solve(p_dt, p_msg), reason, p_it, p_dt, p_msg
+            guess = self._guess(x)
             sol = self._call(self._ipopt(), guess, x, y_t)
             sol = sol._replace(seconds=sol.seconds + p_dt, iterations=sol.iterations + p_it)
             rescue = False
         else:
+            guess = self._guess(x)
             sol = self._call(self._fun, guess, x, y_t)
         iters, dt, msg = sol.iterations, sol.seconds, sol.message
         reason = (
@@ -458,11 +475,12 @@ class TrackingMPC:
         return sol, reason, iters, dt, msg
 
     def _phase1(
-        self, z0: np.ndarray, x: np.ndarray, y_t: np.ndarray
+        self, z0: np.ndarray | None, x: np.ndarray, y_t: np.ndarray
     ) -> tuple[bool, int, float, str]:
         """The phase-1 test of a cold start (``options.phase1_margin``): ``(infeasible,
-        iterations, seconds, message)``. Warm-started from this run's previous phase-1
-        point. The first call of a run (the same for every run of a sweep) is solved by a
+        iterations, seconds, message)``. Started from ``z0`` (the cold guess; None when
+        this run has a previous phase-1 point), else warm-started from this run's previous
+        phase-1 point. The first call of a run (the same for every run of a sweep) is solved by a
         fresh instance and remembered by its input, as IPOPT's cold starts are; the second
         call gets a fresh instance whether the first was remembered or not, so every run's
         phase-1 solves depend on that run only."""
@@ -630,6 +648,17 @@ class TrackingMPC:
         """``(x (n,), y_t (p,), problem)``: the inputs as float vectors, each replaced by
         NaNs when it is not numeric or of the wrong length; ``problem`` is "" when both are
         finite vectors of the right length, else why not."""
+        if (  # the usual case, checked first: finite float vectors of the right length
+            type(x) is np.ndarray
+            and type(y_t) is np.ndarray
+            and x.dtype == _F64
+            and y_t.dtype == _F64
+            and x.shape == (self.n,)
+            and y_t.shape == (self.p,)
+            and np.isfinite(x).all()
+            and np.isfinite(y_t).all()
+        ):
+            return x, y_t, ""
         problems = []
         out = []
         for name, val, size in (("x", x, self.n), ("y_t", y_t, self.p)):
@@ -652,7 +681,7 @@ class TrackingMPC:
         self._plan = plan
         self._z, self._lam_x, self._lam_g = sol.z, sol.lam_x, sol.lam_g
         return StepResult(
-            u=np.clip(sol.u, self.data.u_min, self.data.u_max),
+            u=np.minimum(np.maximum(sol.u, self.data.u_min), self.data.u_max),  # clip to U
             y_s=plan.y_s.copy(),
             x_s=plan.x_s.copy(),
             u_s=plan.u_s.copy(),

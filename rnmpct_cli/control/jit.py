@@ -75,6 +75,7 @@ class InPlace:
         self._buf: Any = None
         if dense:
             self._buf, self._eval = fun.buffer()
+            self._ret = self._buf.ret
             for i, a in enumerate(self.ins):
                 self._buf.set_arg(i, memoryview(a))
             for i, a in enumerate(self.outs):
@@ -92,7 +93,7 @@ class InPlace:
                 a[:] = np.asarray(r, dtype=float).reshape(-1, order="F")
             return
         self._eval()
-        if self._buf.ret():
+        if self._ret():
             raise RuntimeError(f"{self.fun.name()}: evaluation failed")
 
     def stats(self) -> dict[str, Any]:

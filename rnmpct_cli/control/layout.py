@@ -76,7 +76,7 @@ def shift_stages(a: np.ndarray, stages: int, last: np.ndarray | None = None) -> 
     last : (width,) new value of the last block (default: kept as it was).
     """
     b = a.reshape(stages, -1)
-    b[:-1] = b[1:].copy()
+    b[:-1] = b[1:]  # numpy buffers overlapping copies
     if last is not None:
         b[-1] = last
 

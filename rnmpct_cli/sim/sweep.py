@@ -9,6 +9,7 @@ executed (only the wall-clock ``solve_time`` does).
 
 from __future__ import annotations
 
+import collections
 import concurrent.futures as cf
 import hashlib
 import multiprocessing as mp
@@ -132,22 +133,22 @@ def _chunks(
     return [idx[i : i + size] for i in range(0, len(idx), size)]
 
 
-#: Samples (runs × steps) per local worker process below which one more worker does not pay
-#: (:func:`default_workers`).
-SAMPLES_PER_WORKER = 100_000
+#: Samples (runs × steps) of a sweep per extra local worker process (:func:`default_workers`).
+SAMPLES_PER_WORKER = 20_000
 
 
 def default_workers(runs: int, steps: int, cores: int) -> int:
     """The number of local worker processes of a sweep when none is asked for.
 
-    A worker process costs about 1 s of CPU before its first sample (interpreter, CasADi,
-    the controller; measured 1.0 s), a four-tank sample 0.2-0.5 ms, and a second worker
-    helps only when a core is free. Measured on this 2-core machine shared with other jobs
-    (load average 10-11), the 100 × 400 ``--w-grid`` sweep (40,000 samples): one worker
-    60.5 s wall (19.7 s CPU), two workers 80.7 s (23.2 s CPU). Rule (deterministic, never
-    timed): one worker per ``SAMPLES_PER_WORKER`` samples (at 100,000, about 30 s of CPU,
-    the start of a worker is a few per cent of its work), at least 1, at most ``cores``
-    and ``runs``; ``--workers N`` overrides it.
+    ``workers`` counts this process: :func:`run_sweep` runs chunks here from the first
+    moment and spawns ``workers − 1`` helpers, which take chunks once started. A helper
+    costs about 1-1.5 s of CPU before its first sample (interpreter, imports, CasADi, the
+    controller) and a four-tank sample about 0.2-0.3 ms, so a helper pays once it has a
+    few seconds of work. Rule (deterministic, never timed): one extra worker per
+    ``SAMPLES_PER_WORKER`` samples (20,000: about 5 s of CPU, several times a helper's
+    start), at most ``cores`` and ``runs``, at least 1; ``--workers N`` overrides it. The
+    100 × 400 ``--w-grid`` sweep (40,000 samples) gets 2 workers on a 2-core machine
+    (benchmarks/bench_sweep.py measures 1 against 2 workers side by side).
 
     Parameters
     ----------
@@ -158,7 +159,7 @@ def default_workers(runs: int, steps: int, cores: int) -> int:
     cores : int
         Cores of the machine.
     """
-    return max(1, min(cores, runs, (runs * steps) // SAMPLES_PER_WORKER))
+    return max(1, min(cores, runs, 1 + (runs * steps) // SAMPLES_PER_WORKER))
 
 
 def run_sweep(
@@ -176,7 +177,8 @@ def run_sweep(
         ``rnmpct_cli.io.artifact.load_design`` in each worker, so it must be readable there)
         or a :class:`Design` (pickled to the workers; scattered once to a dask cluster).
     scenarios : the runs.
-    workers : number of local worker processes (``workers <= 1``: run in this process).
+    workers : number of local worker processes, this one included (``workers <= 1``: run
+        in this process only; else this process and ``workers − 1`` spawned helpers).
         With ``scheduler``, only the chunking (``8 × workers`` tasks) depends on it.
     progress : called with the number of runs finished, as chunks complete.
     scheduler : a dask.distributed scheduler address (e.g. ``"tcp://127.0.0.1:8786"``) or
@@ -185,8 +187,10 @@ def run_sweep(
 
     Notes
     -----
-    The scenarios are cut into at most ``8 × workers`` contiguous chunks (tasks). Local
-    workers are ``spawn``-ed processes (no inherited threads or CasADi state); each builds
+    The scenarios are cut into at most ``8 × workers`` contiguous chunks (tasks). This
+    process runs chunks from the end of the list from the start (its imports are done);
+    the helpers are ``spawn``-ed processes (no inherited threads or CasADi state) that take
+    chunks from the front, one in flight each (:func:`_run_local`); each builds
     its controller once (pool initializer, cached per process and thread by the design's
     fingerprint) and runs every chunk it is given; each also watches its parent
     (:func:`watch_parent`) and ends when the parent dies, even by ``kill -9``, so neither
@@ -211,20 +215,54 @@ def run_sweep(
             out += _run_chunk(ref, ch)
             tick(len(ch))
     else:
-        ctx = mp.get_context("spawn")
-        with cf.ProcessPoolExecutor(
-            max_workers=workers,
-            mp_context=ctx,
-            initializer=_worker_init,
-            initargs=(ref, os.getpid()),
-        ) as ex:
-            futs = {ex.submit(_run_chunk, ref, ch): len(ch) for ch in chunks}
-            out = []
-            for f in cf.as_completed(futs):
-                out += f.result()
-                tick(futs[f])
+        out = _run_local(ref, chunks, workers, tick)
     out.sort(key=lambda t: t[0])
     return [res for _, res in out]
+
+
+def _run_local(
+    ref: Any,
+    chunks: list[list[tuple[int, Scenario]]],
+    workers: int,
+    tick: Callable[[int], None],
+) -> list:
+    """The chunks run by this process and ``workers - 1`` spawned worker processes.
+
+    This process (whose imports and controller are ready) runs chunks from the end of the
+    list while the spawned workers, once started (about a second of CPU each), take chunks
+    from its front, one chunk in flight per worker, so that no chunk waits for a worker
+    still starting and the tail is at most one chunk. Who runs a chunk changes no result
+    (every run starts with :meth:`TrackingMPC.reset`).
+    """
+    pending = collections.deque(chunks)
+    out: list = []
+    ctx = mp.get_context("spawn")
+    with cf.ProcessPoolExecutor(
+        max_workers=workers - 1,
+        mp_context=ctx,
+        initializer=_worker_init,
+        initargs=(ref, os.getpid()),
+    ) as ex:
+        flying: dict[cf.Future, int] = {}
+
+        def collect(done: set[cf.Future]) -> None:
+            for f in done:
+                out.extend(f.result())
+                tick(flying.pop(f))
+            while pending and len(flying) < workers - 1:
+                ch = pending.popleft()
+                flying[ex.submit(_run_chunk, ref, ch)] = len(ch)
+
+        collect(set())
+        while pending:
+            ch = pending.pop()
+            out.extend(_run_chunk(ref, ch))
+            tick(len(ch))
+            collect({f for f in flying if f.done()})
+        while flying:
+            done, _ = cf.wait(flying, return_when=cf.FIRST_COMPLETED)
+            collect(done)
+    return out
 
 
 def _run_dask(

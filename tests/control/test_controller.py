@@ -427,3 +427,29 @@ def test_phase1_skips_ipopt_only_where_it_fails_anyway(reference) -> None:
     assert np.array_equal(np.array(xb), np.array(xc))
     assert [r.message for r in rb] == [r.message for r in rc]
     assert [r.iterations for r in rb] == [r.iterations for r in rc]
+
+
+def test_cold_guess_is_built_only_where_used_and_once_per_start(reference) -> None:
+    """From the spec's x0 (infeasible for 7 samples) the cold guess is built for the run's
+    first phase-1 start and for the IPOPT cold start at the first feasible sample, not at
+    the infeasible samples in between; a second run from the same x0 takes the first one
+    from memory. Each run equals the run of a fresh controller, bit for bit."""
+    design = reference
+    plant = build_plant(design.spec)
+    x0, yt = design.spec.scenario.x0, np.asarray(design.spec.scenario.setpoints[0][0], float)
+    ctrl = TrackingMPC(design, plant)
+    built: list[np.ndarray] = []
+    at = ctrl._cold_guess_at
+    ctrl._cold_guess_at = lambda x: (built.append(x.copy()), at(x))[1]  # type: ignore[method-assign]
+    for w in (np.array([0.005, -0.005]), np.array([-0.01, 0.01])):
+        before = len(built)
+        xs, res = _closed_loop(ctrl, plant, x0, yt, w, 10)
+        xf, rf = _closed_loop(TrackingMPC(design, plant), plant, x0, yt, w, 10)
+        k = next(i for i, r in enumerate(res) if r.status is not SolveStatus.INFEASIBLE_START)
+        assert 0 < k < 10
+        new = built[before:]
+        starts = [x0, xs[k]] if before == 0 else [xs[k]]
+        assert len(new) == len(starts)
+        assert all(np.array_equal(a, b) for a, b in zip(new, starts, strict=True))
+        assert np.array_equal(np.array(xs), np.array(xf))
+        assert [(r.status, r.iterations) for r in res] == [(r.status, r.iterations) for r in rf]

@@ -134,12 +134,30 @@ def test_a_watching_worker_with_a_live_parent_stays() -> None:
 
 
 def test_default_workers_grows_with_the_samples_only() -> None:
-    """One worker until a sweep has SAMPLES_PER_WORKER samples per extra worker; never more
-    than the cores or the runs, never 0."""
+    """One worker (this process) until a sweep has SAMPLES_PER_WORKER samples, then one
+    more per SAMPLES_PER_WORKER; never more than the cores or the runs, never 0."""
+    assert SAMPLES_PER_WORKER == 20_000
     assert default_workers(1, 400, 8) == 1
-    assert default_workers(100, 400, 2) == 1  # --w-grid: 40,000 samples, one worker
-    assert default_workers(500, 400, 2) == 2  # 200,000 samples
-    assert default_workers(500, 400, 1) == 1
+    assert default_workers(49, 400, 2) == 1  # 19,600 samples
+    assert default_workers(50, 400, 2) == 2  # 20,000 samples
+    assert default_workers(100, 400, 2) == 2  # --w-grid: 40,000 samples, this process + 1
+    assert default_workers(100, 400, 1) == 1
     assert default_workers(3, 10**6, 8) == 3
-    assert default_workers(1000, 400, 64) == 400_000 // SAMPLES_PER_WORKER
+    assert default_workers(1000, 400, 64) == 1 + 400_000 // SAMPLES_PER_WORKER
     assert default_workers(0, 0, 2) == 1
+
+
+def test_a_sweep_shared_by_this_process_and_helpers_covers_every_chunk_once(case) -> None:
+    """workers=2: this process and a spawned helper take chunks from the two ends of one
+    list; every run comes back exactly once, in scenario order, equal to the in-process
+    runs, and the progress counts add up to the number of runs (whoever ran them)."""
+    design, _, _ = case
+    sched = [([0.65, 0.65], 6)]
+    grid = paper_grid(design.spec.w_bar)[::17]  # 6 runs: 6 chunks of 1
+    scen = constant_w_scenarios(design.spec, grid, schedule=sched)
+    ticks: list[int] = []
+    shared = run_sweep(design, scen, workers=2, progress=ticks.append)
+    alone = run_sweep(design, scen, workers=1)
+    assert [r.name for r in shared] == [s.name for s in scen]
+    assert sum(ticks) == len(scen)
+    assert all(runs_identical(a, b) for a, b in zip(shared, alone, strict=True))
