@@ -651,8 +651,8 @@ def simulate(
     workers: Annotated[
         int,
         typer.Option(
-            help="Local worker processes (0 = by the sweep's size: 1 per 100,000 samples, "
-            "at most the cores)."
+            help="Local worker processes, this one included (0 = by the sweep's size: 1 more "
+            "per 20,000 samples, at most the cores not busy with other work)."
         ),
     ] = 0,
     scheduler: Annotated[
@@ -678,6 +678,7 @@ def simulate(
         Results,
         default_workers,
         expand_schedule,
+        idle_cores,
         scenario_set,
         start_outside_box,
         unreachable_targets,
@@ -726,7 +727,7 @@ def simulate(
         if workers > 0:
             n_workers = min(workers, n_runs)
         else:
-            n_workers = default_workers(n_runs, n_steps, os.cpu_count() or 1)
+            n_workers = default_workers(n_runs, n_steps, idle_cores(os.cpu_count() or 1))
         _check_memory(simulate_memory(s, n_runs, n_steps, n_workers), max_memory)
         y_t = expand_schedule(sched, s.p)
         wv = _floats(w, "--w", s.r) if w is not None else None

@@ -37,7 +37,13 @@ from .scenarios import (
     start_outside_box,
     unreachable_targets,
 )
-from .sweep import SAMPLES_PER_WORKER, default_workers, design_fingerprint, run_sweep
+from .sweep import (
+    SAMPLES_PER_WORKER,
+    default_workers,
+    design_fingerprint,
+    idle_cores,
+    run_sweep,
+)
 
 __all__ = [
     "PAPER_GRID_FRACTIONS",
@@ -54,6 +60,7 @@ __all__ = [
     "design_fingerprint",
     "expand_schedule",
     "export_results",
+    "idle_cores",
     "paper_grid",
     "random_w_scenarios",
     "read_results",

@@ -20,6 +20,8 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import numpy as np
+
 from ..control.controller import TrackingMPC
 from ..design.types import Design
 from ..model.plant import Plant, build_plant
@@ -147,8 +149,10 @@ def default_workers(runs: int, steps: int, cores: int) -> int:
     few seconds of work. Rule (deterministic, never timed): one extra worker per
     ``SAMPLES_PER_WORKER`` samples (20,000: about 5 s of CPU, several times a helper's
     start), at most ``cores`` and ``runs``, at least 1; ``--workers N`` overrides it. The
-    100 × 400 ``--w-grid`` sweep (40,000 samples) gets 2 workers on a 2-core machine
-    (benchmarks/bench_sweep.py measures 1 against 2 workers side by side).
+    100 × 400 ``--w-grid`` sweep (40,000 samples) gets 2 workers on an idle 2-core
+    machine. ``rnmpct simulate`` passes :func:`idle_cores` as ``cores``: a second worker
+    only where a core is free (benchmarks/bench_sweep.py measures 1 against 2 workers
+    side by side).
 
     Parameters
     ----------
@@ -160,6 +164,55 @@ def default_workers(runs: int, steps: int, cores: int) -> int:
         Cores of the machine.
     """
     return max(1, min(cores, runs, 1 + (runs * steps) // SAMPLES_PER_WORKER))
+
+
+def _runnable_tasks() -> float | None:
+    """Runnable tasks of the machine now (the median of 5 reads of ``/proc/loadavg``, 10 ms
+    apart, this process included), else the 1-minute load average, else None."""
+    reads = []
+    for i in range(5):
+        try:
+            with open("/proc/loadavg") as fh:
+                reads.append(int(fh.read().split()[3].split("/")[0]))
+        except (OSError, ValueError, IndexError):
+            break
+        if i < 4:
+            time.sleep(0.01)
+    if reads:
+        return float(np.median(reads))
+    try:
+        return os.getloadavg()[0] + 1.0  # this process is about to run
+    except OSError:
+        return None
+
+
+def idle_cores(cores: int | None = None) -> int:
+    """The cores a sweep can use without taking them from other work: ``cores`` minus the
+    runnable tasks of other processes, at least 1.
+
+    On a machine busy with other jobs a second worker does not get a core of its own
+    (CPU time is shared between sessions, so it only splits this one's share) and its
+    start-up is lost: measured here under a load average of 9-11, the 100-run sweep took
+    1.32 × the wall time with two workers. Read once, before the sweep; it decides how
+    many processes share the work, never a result (runs are bit-for-bit identical for any
+    worker count).
+
+    Parameters
+    ----------
+    cores : int, optional
+        Cores of the machine (default ``os.cpu_count()``).
+
+    Returns
+    -------
+    int
+        Between 1 and ``cores``.
+    """
+    total = cores if cores is not None else (os.cpu_count() or 1)
+    tasks = _runnable_tasks()
+    if tasks is None:
+        return max(1, total)
+    others = max(0.0, tasks - 1.0)  # this process is one of them
+    return max(1, min(total, int(np.floor(total - others + 0.5))))
 
 
 def run_sweep(
@@ -296,6 +349,7 @@ __all__ = [
     "SAMPLES_PER_WORKER",
     "default_workers",
     "design_fingerprint",
+    "idle_cores",
     "run_sweep",
     "watch_parent",
 ]

@@ -161,3 +161,22 @@ def test_a_sweep_shared_by_this_process_and_helpers_covers_every_chunk_once(case
     assert [r.name for r in shared] == [s.name for s in scen]
     assert sum(ticks) == len(scen)
     assert all(runs_identical(a, b) for a, b in zip(shared, alone, strict=True))
+
+
+@pytest.mark.parametrize(
+    "tasks, cores, idle",
+    [(1.0, 2, 2), (None, 2, 2), (2.0, 2, 1), (11.0, 2, 1), (1.0, 8, 8), (4.0, 8, 5), (0.0, 1, 1)],
+)
+def test_idle_cores_leaves_the_cores_other_tasks_run_on(monkeypatch, tasks, cores, idle) -> None:
+    """cores − (runnable tasks − this process), between 1 and the cores; no reading: all."""
+    from rnmpct_cli.sim import sweep
+
+    monkeypatch.setattr(sweep, "_runnable_tasks", lambda: tasks)
+    assert sweep.idle_cores(cores) == idle
+
+
+def test_runnable_tasks_counts_at_least_this_process() -> None:
+    from rnmpct_cli.sim.sweep import _runnable_tasks
+
+    tasks = _runnable_tasks()
+    assert tasks is None or tasks >= 1.0  # this process runs while it reads
