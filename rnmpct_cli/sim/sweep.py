@@ -192,8 +192,10 @@ def idle_cores(cores: int | None = None) -> int:
 
     On a machine busy with other jobs a second worker does not get a core of its own
     (CPU time is shared between sessions, so it only splits this one's share) and its
-    start-up is lost: measured here under a load average of 9-11, the 100-run sweep took
-    1.32 × the wall time with two workers. Read once, before the sweep; it decides how
+    start-up is lost (the kernel's autogroup scheduling): measured here under a load
+    average of 9-12, 100 runs of 100 samples took 1.32 × the wall time and 1.34 × the CPU
+    with two workers, 100 runs of 400 samples 0.85 × and 0.95 × (within the noise of
+    such a machine). Read once, before the sweep; it decides how
     many processes share the work, never a result (runs are bit-for-bit identical for any
     worker count).
 
