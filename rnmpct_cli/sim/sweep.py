@@ -9,6 +9,7 @@ executed (only the wall-clock ``solve_time`` does).
 
 from __future__ import annotations
 
+import collections
 import concurrent.futures as cf
 import hashlib
 import multiprocessing as mp
@@ -18,6 +19,8 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
+
+import numpy as np
 
 from ..control.controller import TrackingMPC
 from ..design.types import Design
@@ -132,22 +135,24 @@ def _chunks(
     return [idx[i : i + size] for i in range(0, len(idx), size)]
 
 
-#: Samples (runs × steps) per local worker process below which one more worker does not pay
-#: (:func:`default_workers`).
-SAMPLES_PER_WORKER = 100_000
+#: Samples (runs × steps) of a sweep per extra local worker process (:func:`default_workers`).
+SAMPLES_PER_WORKER = 20_000
 
 
 def default_workers(runs: int, steps: int, cores: int) -> int:
     """The number of local worker processes of a sweep when none is asked for.
 
-    A worker process costs about 1 s of CPU before its first sample (interpreter, CasADi,
-    the controller; measured 1.0 s), a four-tank sample 0.2-0.5 ms, and a second worker
-    helps only when a core is free. Measured on this 2-core machine shared with other jobs
-    (load average 10-11), the 100 × 400 ``--w-grid`` sweep (40,000 samples): one worker
-    60.5 s wall (19.7 s CPU), two workers 80.7 s (23.2 s CPU). Rule (deterministic, never
-    timed): one worker per ``SAMPLES_PER_WORKER`` samples (at 100,000, about 30 s of CPU,
-    the start of a worker is a few per cent of its work), at least 1, at most ``cores``
-    and ``runs``; ``--workers N`` overrides it.
+    ``workers`` counts this process: :func:`run_sweep` runs chunks here from the first
+    moment and spawns ``workers − 1`` helpers, which take chunks once started. A helper
+    costs about 1-1.5 s of CPU before its first sample (interpreter, imports, CasADi, the
+    controller) and a four-tank sample about 0.2-0.3 ms, so a helper pays once it has a
+    few seconds of work. Rule (deterministic, never timed): one extra worker per
+    ``SAMPLES_PER_WORKER`` samples (20,000: about 5 s of CPU, several times a helper's
+    start), at most ``cores`` and ``runs``, at least 1; ``--workers N`` overrides it. The
+    100 × 400 ``--w-grid`` sweep (40,000 samples) gets 2 workers on an idle 2-core
+    machine. ``rnmpct simulate`` passes :func:`idle_cores` as ``cores``: a second worker
+    only where a core is free (benchmarks/bench_sweep.py measures 1 against 2 workers
+    side by side).
 
     Parameters
     ----------
@@ -158,7 +163,58 @@ def default_workers(runs: int, steps: int, cores: int) -> int:
     cores : int
         Cores of the machine.
     """
-    return max(1, min(cores, runs, (runs * steps) // SAMPLES_PER_WORKER))
+    return max(1, min(cores, runs, 1 + (runs * steps) // SAMPLES_PER_WORKER))
+
+
+def _runnable_tasks() -> float | None:
+    """Runnable tasks of the machine now (the median of 5 reads of ``/proc/loadavg``, 10 ms
+    apart, this process included), else the 1-minute load average, else None."""
+    reads = []
+    for i in range(5):
+        try:
+            with open("/proc/loadavg") as fh:
+                reads.append(int(fh.read().split()[3].split("/")[0]))
+        except (OSError, ValueError, IndexError):
+            break
+        if i < 4:
+            time.sleep(0.01)
+    if reads:
+        return float(np.median(reads))
+    try:
+        return os.getloadavg()[0] + 1.0  # this process is about to run
+    except OSError:
+        return None
+
+
+def idle_cores(cores: int | None = None) -> int:
+    """The cores a sweep can use without taking them from other work: ``cores`` minus the
+    runnable tasks of other processes, at least 1.
+
+    On a machine busy with other jobs a second worker does not get a core of its own
+    (CPU time is shared between sessions, so it only splits this one's share) and its
+    start-up is lost (the kernel's autogroup scheduling): measured here under a load
+    average of 9-12, 100 runs of 100 samples took 1.32 × the wall time and 1.34 × the CPU
+    with two workers, 100 runs of 400 samples 0.85 × and 0.95 × (within the noise of
+    such a machine). Read once, before the sweep; it decides how
+    many processes share the work, never a result (runs are bit-for-bit identical for any
+    worker count).
+
+    Parameters
+    ----------
+    cores : int, optional
+        Cores of the machine (default ``os.cpu_count()``).
+
+    Returns
+    -------
+    int
+        Between 1 and ``cores``.
+    """
+    total = cores if cores is not None else (os.cpu_count() or 1)
+    tasks = _runnable_tasks()
+    if tasks is None:
+        return max(1, total)
+    others = max(0.0, tasks - 1.0)  # this process is one of them
+    return max(1, min(total, int(np.floor(total - others + 0.5))))
 
 
 def run_sweep(
@@ -176,7 +232,8 @@ def run_sweep(
         ``rnmpct_cli.io.artifact.load_design`` in each worker, so it must be readable there)
         or a :class:`Design` (pickled to the workers; scattered once to a dask cluster).
     scenarios : the runs.
-    workers : number of local worker processes (``workers <= 1``: run in this process).
+    workers : number of local worker processes, this one included (``workers <= 1``: run
+        in this process only; else this process and ``workers − 1`` spawned helpers).
         With ``scheduler``, only the chunking (``8 × workers`` tasks) depends on it.
     progress : called with the number of runs finished, as chunks complete.
     scheduler : a dask.distributed scheduler address (e.g. ``"tcp://127.0.0.1:8786"``) or
@@ -185,8 +242,10 @@ def run_sweep(
 
     Notes
     -----
-    The scenarios are cut into at most ``8 × workers`` contiguous chunks (tasks). Local
-    workers are ``spawn``-ed processes (no inherited threads or CasADi state); each builds
+    The scenarios are cut into at most ``8 × workers`` contiguous chunks (tasks). This
+    process runs chunks from the end of the list from the start (its imports are done);
+    the helpers are ``spawn``-ed processes (no inherited threads or CasADi state) that take
+    chunks from the front, one in flight each (:func:`_run_local`); each builds
     its controller once (pool initializer, cached per process and thread by the design's
     fingerprint) and runs every chunk it is given; each also watches its parent
     (:func:`watch_parent`) and ends when the parent dies, even by ``kill -9``, so neither
@@ -211,20 +270,54 @@ def run_sweep(
             out += _run_chunk(ref, ch)
             tick(len(ch))
     else:
-        ctx = mp.get_context("spawn")
-        with cf.ProcessPoolExecutor(
-            max_workers=workers,
-            mp_context=ctx,
-            initializer=_worker_init,
-            initargs=(ref, os.getpid()),
-        ) as ex:
-            futs = {ex.submit(_run_chunk, ref, ch): len(ch) for ch in chunks}
-            out = []
-            for f in cf.as_completed(futs):
-                out += f.result()
-                tick(futs[f])
+        out = _run_local(ref, chunks, workers, tick)
     out.sort(key=lambda t: t[0])
     return [res for _, res in out]
+
+
+def _run_local(
+    ref: Any,
+    chunks: list[list[tuple[int, Scenario]]],
+    workers: int,
+    tick: Callable[[int], None],
+) -> list:
+    """The chunks run by this process and ``workers - 1`` spawned worker processes.
+
+    This process (whose imports and controller are ready) runs chunks from the end of the
+    list while the spawned workers, once started (about a second of CPU each), take chunks
+    from its front, one chunk in flight per worker, so that no chunk waits for a worker
+    still starting and the tail is at most one chunk. Who runs a chunk changes no result
+    (every run starts with :meth:`TrackingMPC.reset`).
+    """
+    pending = collections.deque(chunks)
+    out: list = []
+    ctx = mp.get_context("spawn")
+    with cf.ProcessPoolExecutor(
+        max_workers=workers - 1,
+        mp_context=ctx,
+        initializer=_worker_init,
+        initargs=(ref, os.getpid()),
+    ) as ex:
+        flying: dict[cf.Future, int] = {}
+
+        def collect(done: set[cf.Future]) -> None:
+            for f in done:
+                out.extend(f.result())
+                tick(flying.pop(f))
+            while pending and len(flying) < workers - 1:
+                ch = pending.popleft()
+                flying[ex.submit(_run_chunk, ref, ch)] = len(ch)
+
+        collect(set())
+        while pending:
+            ch = pending.pop()
+            out.extend(_run_chunk(ref, ch))
+            tick(len(ch))
+            collect({f for f in flying if f.done()})
+        while flying:
+            done, _ = cf.wait(flying, return_when=cf.FIRST_COMPLETED)
+            collect(done)
+    return out
 
 
 def _run_dask(
@@ -258,6 +351,7 @@ __all__ = [
     "SAMPLES_PER_WORKER",
     "default_workers",
     "design_fingerprint",
+    "idle_cores",
     "run_sweep",
     "watch_parent",
 ]
