@@ -14,6 +14,11 @@ scale 1 being the first) with the binding failure reason. Each plant's row is me
 separate invocations; ``--doc`` is then rendered from every row in the results file (the
 hand-written findings after the marker :data:`FINDINGS` are kept).
 Seconds are wall time of this run on this machine (``uptime`` load recorded).
+
+``--modes`` names the constructions of the tube gain (``design.terminal.tube_gain``: plain,
+lp, auto) whose capacity s* is measured besides the spec's own (the row's main s*); the doc
+gets a table of s* by construction and the ratios against ``plain`` with their median
+(issue 9, item 6). ``--modes-only`` measures only those (keeping the rest of a stored row).
 """
 
 from __future__ import annotations
@@ -21,8 +26,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +39,7 @@ sys.path.insert(0, str(ROOT))
 
 from rnmpct_cli.design import perturbation_capacity  # noqa: E402
 from rnmpct_cli.io.atomic import atomic_path  # noqa: E402
-from rnmpct_cli.model import build_plant, load_spec  # noqa: E402
+from rnmpct_cli.model import PlantSpec, TubeGainMode, build_plant, load_spec  # noqa: E402
 from rnmpct_cli.verify import failed_checks, run_verification  # noqa: E402
 
 #: short citations of the sources (the full ones are in each spec's description and header)
@@ -54,6 +61,33 @@ FINDINGS = "<!-- findings: written by hand, kept by bench_corpus.py -->"
 
 def _fmt_w(w: np.ndarray) -> str:
     return "[" + ", ".join(f"{v:.4g}" for v in np.atleast_1d(w)) + "]"
+
+
+def with_tube_gain(spec: PlantSpec, mode: TubeGainMode) -> PlantSpec:
+    """The spec with ``design.terminal.tube_gain`` set to ``mode``."""
+    term = replace(spec.design.terminal, tube_gain=mode)
+    return replace(spec, design=replace(spec.design, terminal=term))
+
+
+def run_mode(path: Path, mode: TubeGainMode, attempts: int) -> dict:
+    """The capacity s* of one spec with the tube gain chosen by ``mode``."""
+    spec = with_tube_gain(load_spec(path), mode)
+    lines: list[str] = []
+    t0 = time.perf_counter()
+    cap = perturbation_capacity(
+        spec, check=failed_checks, max_attempts=attempts, report=lines.append
+    )
+    return {
+        "s_star": cap.s_star,
+        "s_fail": None if not np.isfinite(cap.s_fail) else cap.s_fail,
+        "binding": None if cap.reason is None else cap.reason.value,
+        "converged": cap.converged,
+        "independent_of_w": cap.independent_of_w,
+        "attempts": cap.attempts,
+        "log": lines,
+        "seconds": time.perf_counter() - t0,
+        "load": os.getloadavg()[0],
+    }
 
 
 def run_plant(path: Path, attempts: int) -> dict:
@@ -90,6 +124,21 @@ def run_plant(path: Path, attempts: int) -> dict:
         "capacity_log": lines,
         "capacity_seconds": t_cap,
         "load": os.getloadavg()[0],
+        "tube_gain": spec.design.terminal.tube_gain.value,
+    }
+    # the main search is that of the spec's own construction
+    row["modes"] = {
+        row["tube_gain"]: {
+            "s_star": row["s_star"],
+            "s_fail": row["s_fail"],
+            "binding": row["binding"],
+            "converged": cap.converged,
+            "independent_of_w": cap.independent_of_w,
+            "attempts": cap.attempts,
+            "log": lines,
+            "seconds": t_cap,
+            "load": row["load"],
+        }
     }
     d = first.design
     if d is not None and d.setpoints is not None and d.level is not None:
@@ -134,6 +183,82 @@ def _cell_verify(r: dict) -> str:
     return "FAIL: " + ", ".join(r["verify_failed"])
 
 
+MODES = ("plain", "lp", "auto")
+
+
+def _mode_cell(m: dict | None) -> str:
+    if m is None:
+        return "not measured"
+    if m["independent_of_w"]:
+        return f"0 (`{m['binding']}` at every scale)"
+    s = f"{m['s_star']:.3g}"
+    if m["s_fail"] is not None:
+        s += f" (fails at {m['s_fail']:.3g}: `{m['binding']}`)"
+    else:
+        s += " (cap designs)"
+    if not m["converged"]:
+        s += f", {m['attempts']} attempts, budget spent"
+    return s + f", {m['seconds']:.0f} s"
+
+
+def _ratio(m: dict | None, plain: dict | None) -> float | None:
+    """s*(mode) / s*(plain); None when either is missing or both are 0 (0/0)."""
+    if m is None or plain is None:
+        return None
+    if plain["s_star"] > 0:
+        return m["s_star"] / plain["s_star"]
+    return float("inf") if m["s_star"] > 0 else None
+
+
+def _fmt_ratio(q: float | None) -> str:
+    return "-" if q is None else ("inf" if q == float("inf") else f"{q:.3g}")
+
+
+def _render_modes(rows: list[dict]) -> list[str]:
+    """The table of s* by construction of the tube gain and the ratios against plain."""
+    if not any(r.get("modes") for r in rows):
+        return []
+    out = [
+        "",
+        "## The tube gain: s* by construction (issue 9, item 6)",
+        "",
+        "s* (as above, with the spec's try budget) for each setting of",
+        "`design.terminal.tube_gain`: *plain* never chooses K for the tube (K of the terminal",
+        "LMI), *lp* chooses it on every try (the LP over sampled Jacobians, P from the LMIs for",
+        "that K), *auto* (the default) after a try that the tube bound. Ratios against plain;",
+        "`-` where both are 0 (0/0) or a construction was not measured. Seconds: the capacity",
+        "search of that construction.",
+        "",
+        "| plant | s* plain | s* lp | s* auto | lp/plain | auto/plain | load |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    best: list[float] = []
+    for r in rows:
+        md = r.get("modes", {})
+        plain = md.get("plain")
+        q_lp, q_auto = _ratio(md.get("lp"), plain), _ratio(md.get("auto"), plain)
+        qs = [q for q in (q_lp, q_auto) if q is not None]
+        if qs:
+            best.append(max(qs))
+        loads = [m["load"] for m in md.values()]
+        load = f"{max(loads):.1f}" if loads else "-"
+        out.append(
+            f"| {r['plant']} | {_mode_cell(plain)} | {_mode_cell(md.get('lp'))} "
+            f"| {_mode_cell(md.get('auto'))} | {_fmt_ratio(q_lp)} | {_fmt_ratio(q_auto)} "
+            f"| {load} |"
+        )
+    out.append("")
+    if best:
+        med = statistics.median(best)
+        out.append(
+            f"Median over the {len(best)} plants with a defined ratio of max(lp, auto)/plain: "
+            f"**{_fmt_ratio(med)}** (plants where every construction gives s* = 0 have no ratio)."
+        )
+    else:
+        out.append("No plant has a defined ratio.")
+    return out
+
+
 def render(rows: list[dict]) -> str:
     """docs/corpus.md from the measured rows."""
     out = [
@@ -164,6 +289,7 @@ def render(rows: list[dict]) -> str:
             f"| {_cell_designed(r)} | {_cell_sstar(r)} | {area} | {rho} | {_cell_verify(r)} "
             f"| {secs} | {r['load']:.1f} |"
         )
+    out += _render_modes(rows)
     out += ["", "## Messages", ""]
     for r in rows:
         out.append(f"### {r['plant']}")
@@ -191,7 +317,14 @@ def main() -> None:
     ap.add_argument("--results", type=Path, default=ROOT / "docs" / "corpus.json")
     ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "corpus.md")
     ap.add_argument("--render-only", action="store_true", help="only render --doc from --results")
+    ap.add_argument(
+        "--modes", default="", help="comma-separated tube-gain constructions (plain,lp,auto)"
+    )
+    ap.add_argument(
+        "--modes-only", action="store_true", help="measure only --modes, keep the stored row"
+    )
     args = ap.parse_args()
+    modes = [TubeGainMode(m) for m in args.modes.split(",") if m]
     specs = [] if args.render_only else args.specs
     if not specs and not args.render_only:
         specs = sorted((ROOT / "configs" / "corpus").glob("*.yaml"))
@@ -199,7 +332,19 @@ def main() -> None:
     for path in specs:
         path = path.resolve()
         print(f"{path.name}: ...", flush=True)
-        row = run_plant(path, args.attempts)
+        name = load_spec(path).name
+        if args.modes_only and name in results:
+            row = results[name]
+        else:
+            row = run_plant(path, args.attempts)
+            row["modes"] = {**results.get(name, {}).get("modes", {}), **row["modes"]}
+        for mode in modes:
+            m = run_mode(path, mode, args.attempts)
+            row.setdefault("modes", {})[mode.value] = m
+            print(f"  {mode.value}: s*={m['s_star']:.3g} ({m['seconds']:.0f} s)", flush=True)
+            results[row["plant"]] = row
+            with atomic_path(args.results) as tmp:
+                Path(tmp).write_text(json.dumps(results, indent=1))
         results[row["plant"]] = row
         with atomic_path(args.results) as tmp:
             Path(tmp).write_text(json.dumps(results, indent=1))

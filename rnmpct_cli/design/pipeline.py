@@ -26,7 +26,7 @@ import numpy as np
 
 from ..errors import ArtifactError, DesignError, DesignFailure
 from ..model.plant import Plant, build_plant, discretisation_error
-from ..model.spec import PlantSpec
+from ..model.spec import PlantSpec, TubeGainMode
 from ..sets.polytope import region_grid
 from .explain import explain_empty_tubes
 from .gain import design_gain
@@ -45,7 +45,7 @@ def _quiet(_: str) -> None:
 
 
 def step_gain(
-    design: Design, plant: Plant, zeta: float | None = None, tube: bool = False
+    design: Design, plant: Plant, zeta: float | None = None, tube: bool | None = None
 ) -> Design:
     """Step 1: K, P from the LMIs of Algorithm ``alg:terminal_ingredients`` (or the spec's).
 
@@ -60,8 +60,9 @@ def step_gain(
         The plant.
     zeta : float or None
         Contraction factor ζ; None: the first of ``design.terminal.zeta``.
-    tube : bool
-        Re-choose K for the tube (:func:`~.tube_gain.tube_gain`) and P for it.
+    tube : bool or None
+        Re-choose K for the tube (:func:`~.tube_gain.tube_gain`) and P for it; None: when
+        ``design.terminal.tube_gain`` is ``lp``.
 
     Returns
     -------
@@ -72,6 +73,8 @@ def step_gain(
     t = spec.design.terminal
     sp = spec.design.setpoints
     z = t.zeta[0] if zeta is None else zeta
+    if tube is None:
+        tube = t.tube_gain is TubeGainMode.LP
     gain = design_gain(
         plant,
         region_grid(sp.region_min, sp.region_max, t.lmi_grid),
@@ -292,7 +295,8 @@ def next_attempt(
     max_horizon : int
         Bound on N_p (``design.max_horizon``).
     can_retune : bool
-        False when the spec fixes K (no tube gain then).
+        False when the spec fixes K or ``design.terminal.tube_gain`` is not ``auto``
+        (no switch to the tube gain then).
 
     Returns
     -------
@@ -358,7 +362,9 @@ def design_all(
 ) -> tuple[Design, list[str]]:
     """The whole pipeline with the appendix's iteration.
 
-    Each try runs the five steps; a try that fails (a :class:`DesignError` of a step, or
+    Each try runs the five steps (K chosen for the tube on every try when
+    ``design.terminal.tube_gain`` is ``lp``, after a try the tube bound when ``auto``, never
+    when ``plain``); a try that fails (a :class:`DesignError` of a step, or
     failed checks) is followed by the one :func:`next_attempt` gives for its reason; after an
     LMI proven infeasible (``LMI_INFEASIBLE``) the diagnosed smallest feasible ζ (+ 0.02) is
     tried next, after a numerical failure of the LMI the next ζ of the list. Failures of the
@@ -401,7 +407,9 @@ def design_all(
         0,
         spec.horizon,
         (opts.setpoints.region_min.copy(), opts.setpoints.region_max.copy()),
+        t.K is None and t.tube_gain is TubeGainMode.LP,
     )
+    retune = t.K is None and t.tube_gain is TubeGainMode.AUTO
     log: list[str] = []
     last_error: DesignError | None = None
     best: Design | None = None
@@ -442,7 +450,7 @@ def design_all(
                 nxt = _zeta_after_lmi_failure(cur, plant, report)
                 att = att if nxt is None else att.with_next_zeta(nxt)
         att = next_attempt(
-            att, last_error.reason, attempt, opts.setpoints.shrink, opts.max_horizon, t.K is None
+            att, last_error.reason, attempt, opts.setpoints.shrink, opts.max_horizon, retune
         )
     if best is not None:
         return best, log

@@ -21,6 +21,7 @@ import math
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from enum import Enum
 from pathlib import Path
 from typing import Any
 
@@ -135,16 +136,32 @@ class LipschitzOptions:
     max_boxes: int = 2_000_000
 
 
+class TubeGainMode(Enum):
+    """``design.terminal.tube_gain``: when the design chooses K for the tube as well as for
+    the terminal LMI (:func:`~rnmpct_cli.design.tube_gain.tube_gain`).
+
+    ``PLAIN``: never (K of the terminal LMI, the paper's construction as it stands);
+    ``LP``: on every try; ``AUTO``: after a try that the tube bound (empty tubes, no
+    admissible setpoint), as the retry policy of
+    :func:`~rnmpct_cli.design.pipeline.next_attempt` says.
+    """
+
+    PLAIN = "plain"
+    LP = "lp"
+    AUTO = "auto"
+
+
 @dataclass(frozen=True, eq=False)
 class TerminalOptions:
     """``design.terminal`` (Algorithm ``alg:terminal_ingredients``); ``rho``, ``K``, ``P``
-    None: computed."""
+    None: computed; ``tube_gain`` when K is chosen for the tube (:class:`TubeGainMode`)."""
 
     zeta: tuple[float, ...] = (0.8, 0.85, 0.9, 0.75, 0.7)
     lmi_grid: int = 9
     check_grid: int = 31
     rho_samples: int = 4000
     lmi_slack: float = 0.1
+    tube_gain: TubeGainMode = TubeGainMode.AUTO
     rho: float | None = None
     K: np.ndarray | None = None
     P: np.ndarray | None = None
@@ -274,6 +291,8 @@ class SpecField:
 
 
 def _default(value: Any) -> str:
+    if isinstance(value, Enum):
+        return repr(value.value)
     if isinstance(value, tuple):
         return "[" + ", ".join(f"{v:g}" for v in value) + "]"
     if isinstance(value, float):
@@ -509,6 +528,14 @@ SPEC_FIELDS: tuple[SpecField, ...] = (
         "Slack s of the LMIs: (1 + s) Q, (1 + s) R, ζ (1 - s/5).",
         unit="fraction",
         default=_default(TerminalOptions.lmi_slack),
+    ),
+    SpecField(
+        "design.terminal.tube_gain",
+        "'plain', 'lp' or 'auto'",
+        "When K is also chosen for the tube (an LP over sampled Jacobians that minimises the "
+        "growth of the entry-wise bound of f_x + f_u K; P from the LMIs for that K): 'plain' "
+        "never, 'lp' on every try, 'auto' after a try that the tube bound.",
+        default=_default(TerminalOptions.tube_gain),
     ),
     SpecField(
         "design.terminal.rho",
@@ -1302,6 +1329,15 @@ def _zeta(zn: _Node) -> tuple[float, ...]:
     return zeta
 
 
+def _tube_gain_mode(node: _Node) -> TubeGainMode:
+    text = node.string()
+    try:
+        return TubeGainMode(text)
+    except ValueError:
+        names = ", ".join(repr(v.value) for v in TubeGainMode)
+        raise node.fail(f"expected one of {names}, got {text!r}") from None
+
+
 def _terminal_options(tn: _Node, n: int, m: int) -> TerminalOptions:
     tn.fields()
     d = TerminalOptions
@@ -1315,6 +1351,7 @@ def _terminal_options(tn: _Node, n: int, m: int) -> TerminalOptions:
         lmi_grid=_opt(tn, "lmi_grid", d.lmi_grid, lambda c: c.integer(minimum=2)),
         check_grid=_opt(tn, "check_grid", d.check_grid, lambda c: c.integer(minimum=2)),
         lmi_slack=_opt(tn, "lmi_slack", d.lmi_slack, lambda c: c.number(nonneg=True)),
+        tube_gain=_opt(tn, "tube_gain", d.tube_gain, _tube_gain_mode),
         rho_samples=_opt(tn, "rho_samples", d.rho_samples, lambda c: c.integer(minimum=10)),
         rho=_opt(tn, "rho", d.rho, lambda c: c.number(positive=True)),
         K=K,

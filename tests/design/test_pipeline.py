@@ -14,7 +14,7 @@ from conftest import CONFIGS
 from rnmpct_cli.design import pipeline
 from rnmpct_cli.design.pipeline import Attempt, design_all, next_attempt, step_tubes
 from rnmpct_cli.design.setpoints import steady_margins
-from rnmpct_cli.errors import DesignError, DesignFailure
+from rnmpct_cli.errors import DesignError, DesignFailure, SpecError
 from rnmpct_cli.model.plant import build_plant, steady_state
 from rnmpct_cli.model.spec import load_spec
 from rnmpct_cli.sim import simulate, spec_schedule, summary
@@ -237,3 +237,66 @@ def test_design_all_chooses_k_for_the_tube_when_the_tube_binds(pendulum) -> None
     assert gains[0].startswith("  gain: LMI") and gains[1].startswith("  gain: chosen for the tube")
     if design is not None:
         assert design.gain.source == "tube" and design.N in (60, 59)
+
+
+@pytest.fixture(scope="module")
+def pendulum_h30():
+    """The pendulum at N_p = 30, sampled tables, one try per design: the LMI's K makes the
+    tube grow (ρ(L_x) > 1) until Z_π(24) is empty; a K chosen for the tube keeps it."""
+    spec = load_spec(CONFIGS / "pendulum.yaml")
+    lip = replace(spec.design.lipschitz, method="sampled", random=5000)
+    return replace(spec, horizon=30, design=replace(spec.design, lipschitz=lip, max_tries=1))
+
+
+def _with_mode(spec, mode):
+    term = replace(spec.design.terminal, tube_gain=mode)
+    return replace(spec, design=replace(spec.design, terminal=term))
+
+
+def test_tube_gain_plain_fails_on_the_tube_where_lp_designs(pendulum_h30) -> None:
+    """``design.terminal.tube_gain``: plain keeps the LMI's K and its one try ends with empty
+    tubes; lp chooses K for the tube on the first try, a K that differs from the LMI's,
+    whose tubes (recomputed here from its own tables) leave every Z_π(j) non-empty."""
+    from rnmpct_cli.design.tubes import compute_tubes, empty_stages
+    from rnmpct_cli.model.spec import TubeGainMode
+
+    with pytest.raises(DesignError) as exc:
+        design_all(_with_mode(pendulum_h30, TubeGainMode.PLAIN))
+    assert exc.value.reason is DesignFailure.TUBES_EMPTY
+    lines: list[str] = []
+    design, log = design_all(_with_mode(pendulum_h30, TubeGainMode.LP), report=lines.append)
+    assert log[0].startswith("try 1/1:") and ", K for the tube" in log[0]
+    assert design.gain.source == "tube" and design.N == 30
+    spec = design.spec
+    plain_k = pipeline.step_gain(pipeline.Design(spec), build_plant(spec), tube=False).gain.K
+    assert not np.allclose(design.gain.K, plain_k, rtol=0.05)
+    tb = compute_tubes(
+        design.lipschitz.L_x,
+        design.lipschitz.L_w,
+        spec.w_bar,
+        design.gain.K,
+        30,
+        spec.x_min,
+        spec.x_max,
+        spec.u_min,
+        spec.u_max,
+    )
+    assert empty_stages(tb) == [] and np.allclose(tb.R, design.tubes.R)
+
+
+def test_tube_gain_auto_is_the_default_and_lp_applies_to_a_single_step(pendulum_h30) -> None:
+    """The default is auto (the four-tank reference is designed with it); ``step_gain``
+    without ``tube`` follows the spec: lp re-chooses K, auto and plain keep the LMI's."""
+    from rnmpct_cli.model.spec import TubeGainMode, parse_spec
+
+    text = (CONFIGS / "pendulum.yaml").read_text(encoding="utf-8")
+    assert parse_spec(text).design.terminal.tube_gain is TubeGainMode.AUTO
+    with pytest.raises(SpecError, match=r"design\.terminal\.tube_gain: expected one of"):
+        parse_spec(text.replace("lmi_slack: 0.1}", "lmi_slack: 0.1, tube_gain: best}"))
+    lp = parse_spec(text.replace("lmi_slack: 0.1}", "lmi_slack: 0.1, tube_gain: lp}"))
+    assert lp.design.terminal.tube_gain is TubeGainMode.LP
+    plant = build_plant(pendulum_h30)
+    d = pipeline.step_gain(pipeline.Design(_with_mode(pendulum_h30, TubeGainMode.LP)), plant)
+    assert d.gain.source == "tube"
+    d = pipeline.step_gain(pipeline.Design(pendulum_h30), plant)
+    assert d.gain.source == "lmi"
