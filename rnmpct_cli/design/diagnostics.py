@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import DesignError
 from ..model.plant import Plant
-from ..model.spec import PlantSpec
+from ..model.spec import PlantSpec, SlackRule
 from ..sets.polytope import region_grid
 from .gain import lmi_residuals, solve_design_lmi, steady_linearisations
 from .types import Design, terminal_inflation
@@ -184,7 +184,7 @@ def diagnose(design: Design, plant: Plant, shrink: float | None = None) -> Diagn
     zmin = zeta_threshold(spec, A, B) if t.K is None else nan
     if t.K is None:
         lqr = lqr_contraction(spec, A, B) if np.isnan(zmin) else float("nan")
-        advice = _zeta_advice(zmin, lqr, t.lmi_slack)
+        advice = _zeta_advice(zmin, lqr, t.lmi_slack, t.slack_rule)
     else:
         advice = []
     binding = np.zeros((0, spec.p))
@@ -204,15 +204,21 @@ def diagnose(design: Design, plant: Plant, shrink: float | None = None) -> Diagn
     )
 
 
-def _zeta_advice(zmin: float, lqr: float, slack: float) -> list[str]:
+def _zeta_advice(zmin: float, lqr: float, slack: float, rule: SlackRule) -> list[str]:
     if np.isnan(zmin):
-        asked = 0.999 * (1 - slack / 5)
+        asked = 0.999 * (1 - rule.contraction_slack(0.999, slack))
+        how = "zeta (1 - lmi_slack/5)" if rule is SlackRule.LINEAR else "zeta^(1 + lmi_slack/5)"
         why = ""
         if np.isfinite(lqr) and lqr > asked:
             why = (
-                f" (the LMIs ask a contraction zeta (1 - lmi_slack/5) <= {asked:.4g} per sample; "
+                f" (the LMIs ask a contraction {how} <= {asked:.4g} per sample; "
                 f"the LQR gain of Q, R contracts by {lqr:.4g}: a slow closed loop per sample, "
-                "often a short Ts: lower design.terminal.lmi_slack or lengthen dynamics.Ts)"
+                "often a short Ts: lower design.terminal.lmi_slack, lengthen dynamics.Ts"
+                + (
+                    " or set design.terminal.slack_rule: power)"
+                    if rule is SlackRule.LINEAR
+                    else ")"
+                )
             )
         return [
             "the terminal LMIs are infeasible for every zeta < 1 over this region"

@@ -446,9 +446,10 @@ def solve_design_lmi(
     """The LMIs of the design with its robustness slack ``s``.
 
     :func:`solve_gain_lmi` with ``(1 + s) Q``, ``(1 + s) R`` and the contraction factor
-    ``ζ (1 − s/5)`` (a solution that misses these by the solver's inaccuracy is accepted on
-    the nominal ``Q``, ``R``, ``ζ``), and the design margins ``d_x = (x_max − x_min)/2``,
-    ``d_u = (u_max − u_min)/2`` of the spec's constraint boxes.
+    ``ζ (1 − s/5)``, or ``ζ^(1 + s/5)`` by ``design.terminal.slack_rule`` (a solution that
+    misses these by the solver's inaccuracy is accepted on the nominal ``Q``, ``R``, ``ζ``),
+    and the design margins ``d_x = (x_max − x_min)/2``, ``d_u = (u_max − u_min)/2``
+    of the spec's constraint boxes.
 
     Parameters
     ----------
@@ -480,7 +481,7 @@ def solve_design_lmi(
         zeta,
         0.5 * (spec.x_max - spec.x_min),
         0.5 * (spec.u_max - spec.u_min),
-        slack / 5,
+        spec.design.terminal.slack_rule.contraction_slack(zeta, slack),
         formulation=formulation,
         K_fixed=K_fixed,
         nominal=(spec.Q, spec.R, zeta),

@@ -14,6 +14,7 @@ from .plant import Plant, SteadyStates, build_plant, steady_state
 from .spec import (
     SPEC_FIELDS,
     PlantSpec,
+    SlackRule,
     SpecField,
     TubeGainMode,
     load_spec,
@@ -27,6 +28,7 @@ __all__ = [
     "SPEC_FIELDS",
     "Plant",
     "PlantSpec",
+    "SlackRule",
     "SpecField",
     "SteadyStates",
     "TubeGainMode",

@@ -151,10 +151,43 @@ class TubeGainMode(Enum):
     AUTO = "auto"
 
 
+class SlackRule(Enum):
+    """``design.terminal.slack_rule``: the contraction the LMIs impose for a slack ``s``.
+
+    ``LINEAR``: ``ζ (1 − s/5)``; ``POWER``: ``ζ^(1 + s/5)``, the same margin in the exponent
+    of the contraction per unit time (invariant under the sampling time: a plant sampled
+    k times faster contracts by ``ζ^(1/k)`` per sample, and ``(ζ^(1/k))^(1 + s/5)`` is
+    ``ζ^(1 + s/5)`` over k samples).
+    """
+
+    LINEAR = "linear"
+    POWER = "power"
+
+    def contraction_slack(self, zeta: float, slack: float) -> float:
+        """The relative slack ``c`` with which ``ζ (1 − c)`` is imposed.
+
+        Parameters
+        ----------
+        zeta : float
+            Nominal contraction factor ζ in (0, 1).
+        slack : float
+            The slack ``s >= 0`` (``design.terminal.lmi_slack``).
+
+        Returns
+        -------
+        float
+            ``s/5`` (linear) or ``1 − ζ^(s/5)`` (power).
+        """
+        if self is SlackRule.LINEAR:
+            return slack / 5
+        return -math.expm1(slack / 5 * math.log(zeta))
+
+
 @dataclass(frozen=True, eq=False)
 class TerminalOptions:
     """``design.terminal`` (Algorithm ``alg:terminal_ingredients``); ``rho``, ``K``, ``P``
-    None: computed; ``tube_gain`` when K is chosen for the tube (:class:`TubeGainMode`)."""
+    None: computed; ``tube_gain`` when K is chosen for the tube (:class:`TubeGainMode`),
+    ``slack_rule`` how ``lmi_slack`` tightens the contraction (:class:`SlackRule`)."""
 
     zeta: tuple[float, ...] = (0.8, 0.85, 0.9, 0.75, 0.7)
     lmi_grid: int = 9
@@ -162,6 +195,7 @@ class TerminalOptions:
     rho_samples: int = 4000
     lmi_slack: float = 0.1
     tube_gain: TubeGainMode = TubeGainMode.AUTO
+    slack_rule: SlackRule = SlackRule.LINEAR
     rho: float | None = None
     K: np.ndarray | None = None
     P: np.ndarray | None = None
@@ -528,6 +562,13 @@ SPEC_FIELDS: tuple[SpecField, ...] = (
         "Slack s of the LMIs: (1 + s) Q, (1 + s) R, ζ (1 - s/5).",
         unit="fraction",
         default=_default(TerminalOptions.lmi_slack),
+    ),
+    SpecField(
+        "design.terminal.slack_rule",
+        "'linear' or 'power'",
+        "How lmi_slack tightens the contraction: 'linear' ζ (1 - s/5), 'power' ζ^(1 + s/5) "
+        "(the same margin at any sampling time).",
+        default=_default(TerminalOptions.slack_rule),
     ),
     SpecField(
         "design.terminal.tube_gain",
@@ -1329,13 +1370,18 @@ def _zeta(zn: _Node) -> tuple[float, ...]:
     return zeta
 
 
-def _tube_gain_mode(node: _Node) -> TubeGainMode:
-    text = node.string()
-    try:
-        return TubeGainMode(text)
-    except ValueError:
-        names = ", ".join(repr(v.value) for v in TubeGainMode)
-        raise node.fail(f"expected one of {names}, got {text!r}") from None
+def _choice(kind: type[Enum]) -> Callable[[_Node], Any]:
+    """A reader of the member of the enum ``kind`` whose value the node's string is."""
+
+    def read(node: _Node) -> Any:
+        text = node.string()
+        try:
+            return kind(text)
+        except ValueError:
+            names = ", ".join(repr(v.value) for v in kind)
+            raise node.fail(f"expected one of {names}, got {text!r}") from None
+
+    return read
 
 
 def _terminal_options(tn: _Node, n: int, m: int) -> TerminalOptions:
@@ -1351,7 +1397,8 @@ def _terminal_options(tn: _Node, n: int, m: int) -> TerminalOptions:
         lmi_grid=_opt(tn, "lmi_grid", d.lmi_grid, lambda c: c.integer(minimum=2)),
         check_grid=_opt(tn, "check_grid", d.check_grid, lambda c: c.integer(minimum=2)),
         lmi_slack=_opt(tn, "lmi_slack", d.lmi_slack, lambda c: c.number(nonneg=True)),
-        tube_gain=_opt(tn, "tube_gain", d.tube_gain, _tube_gain_mode),
+        tube_gain=_opt(tn, "tube_gain", d.tube_gain, _choice(TubeGainMode)),
+        slack_rule=_opt(tn, "slack_rule", d.slack_rule, _choice(SlackRule)),
         rho_samples=_opt(tn, "rho_samples", d.rho_samples, lambda c: c.integer(minimum=10)),
         rho=_opt(tn, "rho", d.rho, lambda c: c.number(positive=True)),
         K=K,

@@ -16,6 +16,7 @@ from rnmpct_cli.design.diagnostics import (
 )
 from rnmpct_cli.design.gain import lmi_residuals, solve_design_lmi
 from rnmpct_cli.errors import DesignError
+from rnmpct_cli.model.spec import SlackRule
 
 
 def coarse(spec, grid: int = 2):
@@ -80,6 +81,10 @@ def test_lqr_contraction_of_a_scalar_plant_is_the_closed_loop_pole_squared() -> 
     got = lqr_contraction(spec, np.array([[[a]]]), np.array([[[b]]]))
     assert got == pytest.approx((a + b * k) ** 2, rel=1e-10)
     # the advice when no zeta < 1 is feasible quotes what the LMIs ask and what LQR reaches
-    text = _zeta_advice(float("nan"), 0.9985, 0.1)[0]
+    text = _zeta_advice(float("nan"), 0.9985, 0.1, SlackRule.LINEAR)[0]
     assert "<= 0.979" in text and "0.9985" in text and "lmi_slack" in text
-    assert "LQR" not in _zeta_advice(float("nan"), 0.5, 0.1)[0]
+    assert "slack_rule: power" in text
+    assert "LQR" not in _zeta_advice(float("nan"), 0.5, 0.1, SlackRule.LINEAR)[0]
+    # the power rule asks 0.999^1.02 = 0.99898 and no longer names itself
+    text = _zeta_advice(float("nan"), 0.9995, 0.1, SlackRule.POWER)[0]
+    assert "zeta^(1 + lmi_slack/5) <= 0.999" in text and "slack_rule" not in text

@@ -137,6 +137,53 @@ def test_slack_rule_is_the_one_of_the_design(spec, plant) -> None:
     assert c.max() < 0 and d.max() < 0
 
 
+def test_power_slack_rule_imposes_zeta_to_the_power(spec, plant) -> None:
+    """design.terminal.slack_rule: power imposes ζ^(1 + s/5): the same LMIs as
+    solve_gain_lmi with the relative slack 1 − ζ^(s/5); its P then contracts by ζ^(1.02)
+    at the vertices (exact residuals), and that differs from the linear rule's ζ (1 − s/5)."""
+    from dataclasses import replace
+
+    from rnmpct_cli.model.spec import SlackRule
+
+    term = replace(spec.design.terminal, slack_rule=SlackRule.POWER)
+    pspec = replace(spec, design=replace(spec.design, terminal=term))
+    A, B = _vertices(spec, plant, 5)
+    s, z = 0.1, 0.85
+    K1, P1, g1, _ = solve_design_lmi(pspec, A, B, z, s)
+    assert np.isfinite(g1)
+    K2, P2, g2, _ = solve_gain_lmi(
+        A,
+        B,
+        (1 + s) * spec.Q,
+        (1 + s) * spec.R,
+        z,
+        0.5 * (spec.x_max - spec.x_min),
+        0.5 * (spec.u_max - spec.u_min),
+        1 - z ** (s / 5),
+    )
+    np.testing.assert_array_equal(K1, K2)
+    np.testing.assert_array_equal(P1, P2)
+    assert g1 == g2
+    c, _ = lmi_residuals(K1, P1, A, B, spec.Q, spec.R, z ** (1 + s / 5))
+    assert c.max() < 1e-6
+    assert z * (1 - SlackRule.POWER.contraction_slack(z, s)) == pytest.approx(z**1.02)
+    assert z**1.02 != pytest.approx(z * (1 - s / 5), rel=1e-4)
+
+
+def test_power_slack_rule_is_invariant_under_the_sampling_time() -> None:
+    """Sampled k times faster, a contraction ζ per sample becomes ζ^(1/k): the power rule's
+    contraction over k samples is its contraction at ζ; the linear rule's is not."""
+    from rnmpct_cli.model.spec import SlackRule
+
+    z, s, k = 0.8, 0.1, 10
+    for rule, invariant in ((SlackRule.POWER, True), (SlackRule.LINEAR, False)):
+        slow = z * (1 - rule.contraction_slack(z, s))
+        zk = z ** (1 / k)
+        fast = (zk * (1 - rule.contraction_slack(zk, s))) ** k
+        assert (fast == pytest.approx(slow, rel=1e-12)) is invariant, rule
+    assert SlackRule.LINEAR.contraction_slack(0.3, 0.1) == pytest.approx(0.02)
+
+
 def test_lmi_failures_carry_a_typed_reason(spec, plant) -> None:
     A, B = _vertices(spec, plant, 5)
     for formulation in ("full", "active"):
