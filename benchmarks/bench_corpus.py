@@ -232,14 +232,17 @@ def _render_modes(rows: list[dict]) -> list[str]:
         "| plant | s* plain | s* lp | s* auto | lp/plain | auto/plain | load |",
         "|---|---|---|---|---|---|---|",
     ]
-    best: list[float] = []
+    ratios: dict[str, list[float]] = {"lp": [], "auto": [], "max(lp, auto)": []}
     for r in rows:
         md = r.get("modes", {})
         plain = md.get("plain")
         q_lp, q_auto = _ratio(md.get("lp"), plain), _ratio(md.get("auto"), plain)
+        for key, q in (("lp", q_lp), ("auto", q_auto)):
+            if q is not None:
+                ratios[key].append(q)
         qs = [q for q in (q_lp, q_auto) if q is not None]
         if qs:
-            best.append(max(qs))
+            ratios["max(lp, auto)"].append(max(qs))
         loads = [m["load"] for m in md.values()]
         load = f"{max(loads):.1f}" if loads else "-"
         out.append(
@@ -248,14 +251,14 @@ def _render_modes(rows: list[dict]) -> list[str]:
             f"| {load} |"
         )
     out.append("")
-    if best:
-        med = statistics.median(best)
-        out.append(
-            f"Median over the {len(best)} plants with a defined ratio of max(lp, auto)/plain: "
-            f"**{_fmt_ratio(med)}** (plants where every construction gives s* = 0 have no ratio)."
-        )
-    else:
-        out.append("No plant has a defined ratio.")
+    for key, qs in ratios.items():
+        if qs:
+            out.append(
+                f"- median of {key}/plain over the {len(qs)} plants with a defined ratio: "
+                f"**{_fmt_ratio(statistics.median(qs))}**"
+            )
+    out.append("")
+    out.append("Plants where every construction gives s* = 0 have no ratio.")
     return out
 
 

@@ -9,7 +9,7 @@ prints the growth ``ρ(max_i |T A_K,i T⁻¹|)`` over the same Jacobian samples
 (:func:`~rnmpct_cli.design.tube_gain.box_jacobians`, in coordinates scaled by the half-widths
 of X and U) for
 
-* ``plain``: K of the terminal LMI (first ζ of the spec), T = I;
+* ``plain``: K of the terminal LMI (the first ζ of the spec's list that solves), T = I;
 * ``modal``: that K, T the real modal basis of ``A + B K`` at the centre of the region;
 * ``opt T``: that K, T minimising the growth (Nelder-Mead from I and ``--starts`` - 1
   perturbations of I; a lower estimate of what any T could reach for this K);
@@ -100,10 +100,15 @@ def measure(path: Path, samples: int, starts: int) -> str:
     t0 = time.perf_counter()
     spec = load_spec(path)
     plant = build_plant(spec)
-    try:
-        K = step_gain(Design(spec), plant, tube=False).gain.K
-    except DesignError as exc:
-        return f"| {spec.name} | {spec.n} | LMI fails: `{exc.reason.value}` | | | | | |"
+    K, why = None, ""
+    for zeta in spec.design.terminal.zeta:  # the first zeta of the spec's list that solves
+        try:
+            K = step_gain(Design(spec), plant, zeta, tube=False).gain.K
+            break
+        except DesignError as exc:
+            why = exc.reason.value
+    if K is None:
+        return f"| {spec.name} | {spec.n} | LMI fails at every zeta: `{why}` | | | | | |"
     dx = 0.5 * (spec.x_max - spec.x_min)
     du = 0.5 * (spec.u_max - spec.u_min)
     A, B = box_jacobians(plant, n_random=samples)
