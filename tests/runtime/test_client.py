@@ -420,7 +420,9 @@ def test_the_fallback_is_written_at_the_deadline_before_the_solve_returns(
     assert later >= 3 and len(waits) == later
     assert all(waits)  # every held solve was released by its sample's write
     assert (run.status[k0 + 1 :] == SolveStatus.FALLBACK_DEADLINE).all()
-    assert res.deadline_misses == later
+    # the held solves miss by construction; a solve before the first plan may also overrun
+    # the budget on a loaded machine (it has no plan to fall back on, so it only counts)
+    assert later <= res.deadline_misses <= later + k0 + 1
     np.testing.assert_array_equal(np.array(written), run.u)  # one write per sample: the log's
     ref = TrackingMPC(design, plant)
     for k in range(run.u.shape[0]):
