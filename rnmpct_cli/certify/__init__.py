@@ -13,7 +13,9 @@ Modules
 * ``bnb``: the branch-and-bound driver every search below uses;
 * ``branch_and_bound``: ``sup |g_k|`` over a box (Assumption 1, Lipschitz tables);
 * ``steady_state``: Assumption 3 (steady-state Jacobian) and ``L_g`` of Assumption 10;
-* ``implicit``: Krawczyk enclosures of the steady states over y-boxes (no closed form);
+* ``implicit``: Krawczyk enclosures of the steady states over y-boxes and of their
+  y-derivatives (no closed form); ``implicit_forms``: the y-forms of the terminal
+  certificates over them by the chain rule;
 * ``admissibility``: Y_t admissible (Assumption 9) and the room of Assumptions 7.2 / 7.3;
 * ``functions``: the terminal ingredients ``M(y)``, ``S(y)``, ``ê`` and their enclosures;
 * ``linear``: λ̄ and μ over Y_t;

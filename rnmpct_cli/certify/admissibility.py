@@ -209,12 +209,14 @@ class _ImplicitMargins:
     ``(x_s, u_s)``) by interval arithmetic over that enclosure; ``-inf`` on a box whose
     steady states are not enclosed (it is then bisected)."""
 
-    def __init__(self, design: Design, plant: Plant) -> None:
+    def __init__(
+        self, design: Design, plant: Plant, steady: ImplicitSteadyState | None = None
+    ) -> None:
         z = ca.SX.sym("z", plant.n + plant.m)
         g, self.groups = margin_expressions(design, z[: plant.n], z[plant.n :])
         self.k = int(g.numel())
         self.plant = plant
-        self.steady = ImplicitSteadyState(plant)
+        self.steady = steady if steady is not None else ImplicitSteadyState(plant)
         self.value = IntervalEvaluator(ca.Function("margins", [z], [ca.densify(g)]))
         self.numeric_z = ca.Function("margins_n", [z], [ca.densify(g)])
 
@@ -324,6 +326,7 @@ def certify_admissibility(
     max_boxes: int = 400_000,
     n_samples: int = 20_000,
     seed: int = 0,
+    steady: ImplicitSteadyState | None = None,
 ) -> AdmissibilityCertificate | None:
     """Certified admissibility (Assumption 9) and the room of Assumptions 7.2 / 7.3 over Y_t.
 
@@ -348,6 +351,9 @@ def certify_admissibility(
         Samples of Y_t (plus vertices and edge midpoints) for the targets.
     seed : int
         Seed of the samples.
+    steady : ImplicitSteadyState, optional
+        Without a closed form: the enclosures of the steady states, shared with the other
+        certificates (and their cache); a new one by default.
 
     Returns
     -------
@@ -372,7 +378,7 @@ def certify_admissibility(
         vals = np.asarray(enc.numeric(samples.T), dtype=float).reshape(k, -1).T
         how = "natural ∩ mean-value enclosures of the closed-form steady state"
     else:
-        imp = _ImplicitMargins(design, plant)
+        imp = _ImplicitMargins(design, plant, steady)
         groups, k, lower_fn = imp.groups, imp.k, imp.lower
         vals = imp.numeric(samples)
         how = (

@@ -15,7 +15,7 @@ from ..model.plant import Plant
 from ..sets.ellipsoid import rho_omega as omega_level
 from ..sets.ellipsoid import support_widths
 from .admissibility import AdmissibilityCertificate, certify_admissibility, room_cap
-from .functions import TerminalFunctions
+from .implicit import ImplicitSteadyState, TerminalIngredients, design_terminal_functions
 from .level import MAX_TRIALS, level_search
 from .linear import LinearCertificate, certify_linear
 from .remainder import RemainderBound, certify_remainder, decrease_margin, invariance_margin
@@ -203,7 +203,7 @@ class _Analytic:
     eq. (rnmpct_lyap_ineq) (``inv_a``, ``dec_a``)."""
 
     adm: AdmissibilityCertificate
-    fns: TerminalFunctions
+    fns: TerminalIngredients
     linear: LinearCertificate
     rem: RemainderBound
     c: float
@@ -219,13 +219,17 @@ class _Analytic:
         return bool(self.adm.admissible and self.m72 >= 0 and self.m73 >= 0)
 
 
-def _analytic(design: Design, plant: Plant, rho: float, tol: float) -> _Analytic:
+def _analytic(
+    design: Design, plant: Plant, rho: float, tol: float, steady: ImplicitSteadyState | None
+) -> _Analytic:
     """Admissibility and room, λ̄ and μ (each with its own box budget), η at ``√ρ_Ω`` and
-    the analytic margins (:func:`invariance_margin`, :func:`decrease_margin`)."""
+    the analytic margins (:func:`invariance_margin`, :func:`decrease_margin`); without a
+    closed form all over the Krawczyk enclosures of ``steady``."""
     c = terminal_inflation(design)
     rho_omega = omega_level(rho, c)
-    adm = certify_admissibility(design, plant, tol=tol)
-    fns = TerminalFunctions.for_design(design, plant)
+    adm = certify_admissibility(design, plant, tol=tol, steady=steady)
+    fns = design_terminal_functions(design, plant, steady)
+    assert fns is not None
     linear = certify_linear(design, plant, functions=fns)
     assert adm is not None and linear is not None
     sig_x, sig_u = support_widths(design.gain.K, design.gain.P)
@@ -372,6 +376,7 @@ def certify_design(
     max_trials: int = MAX_TRIALS,
     tol: float = 1e-3,
     search_level: bool = True,
+    steady: ImplicitSteadyState | None = None,
 ) -> TerminalCertificate:
     """Certify Y_t (Assumption 9) and the terminal ingredients (Assumptions 7.2, 7.3, 7.5
     and eq. (rnmpct_lyap_ineq)) of a design, for every ``y_s ∈ Y_t``.
@@ -388,7 +393,10 @@ def certify_design(
     design : Design
         Needs ``gain``, ``tubes``, ``setpoints`` (and ``level`` unless ``rho`` is given).
     plant : Plant
-        Its ``closed_form`` is needed; without one every condition is reported as
+        A closed form, or a square steady-state system (``p = m``): then the steady states
+        of every y-box come from their Krawczyk enclosures and Ass. 7.5 / eq.
+        (rnmpct_lyap_ineq) from the analytic and the y-box certificates (the directional
+        one expands the closed form in y). Without either every condition is reported as
         ``"not certified: no closed-form steady state"`` (never a guess).
     rho : float, optional
         Level to check; the design's ``level.rho`` by default.
@@ -404,6 +412,9 @@ def certify_design(
     search_level : bool
         Also search the largest certified ρ (:func:`certified_level`); ``rho_certified``
         is ``nan`` otherwise.
+    steady : ImplicitSteadyState, optional
+        Without a closed form: the Krawczyk enclosures of the steady states, shared by the
+        searches (and with the caller's other certificates); a new one by default.
 
     Returns
     -------
@@ -413,11 +424,15 @@ def certify_design(
     if rho is None:
         rho = float(design.level.rho)
     if plant.closed_form is None:
-        return _not_certified(design, rho, NO_CLOSED_FORM, t0)
-    premise = premise_failure(design, plant)
-    if premise:
-        return _not_certified(design, rho, premise, t0)
-    an = _analytic(design, plant, rho, tol)
+        if plant.p != plant.m:
+            return _not_certified(design, rho, NO_CLOSED_FORM, t0)
+        if steady is None:
+            steady = ImplicitSteadyState(plant)
+    else:
+        premise = premise_failure(design, plant)
+        if premise:
+            return _not_certified(design, rho, premise, t0)
+    an = _analytic(design, plant, rho, tol, steady)
     runs: list[DirectionalCertificate] = []
     here: DirectionalCertificate | None = None
     if an.room_ok and not (an.inv_a >= 0 and an.dec_a >= 0):

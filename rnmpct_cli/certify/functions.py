@@ -13,6 +13,7 @@ from __future__ import annotations
 import functools
 import itertools
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
@@ -35,21 +36,55 @@ from .rounding import (
 )
 from .steady_state import NO_CLOSED_FORM, steady_state_expressions
 
+if TYPE_CHECKING:
+    from .implicit import ImplicitSteadyState
 
-class TerminalFunctions:
-    """SX ingredients of the terminal certificates for one (plant, K, P, Q), with their
-    interval enclosures.
 
-    * ``ms``: ``y ↦ [vec M(y); vec S(y)]`` (2n²), natural ∩ mean-value over y-boxes;
-    * ``xu``: ``y ↦ [x_s; u_s]``;
-    * ``ehat``: ``(y, ξ; s) ↦ ê = P^{1/2}(φ(sGξ; y) − A_K sGξ)/s`` (n), with ``∂ê/∂(y, ξ)``;
+class ClosedFormSteadyState:
+    """The closed-form implementation of the steady-state enclosure seam: ``[x_s; u_s]``
+    over y-boxes by the second-order Taylor form of the spec's closed form (the implicit
+    one is :class:`~.implicit.ImplicitSteadyState`; both have :meth:`box`).
+
+    Parameters
+    ----------
+    xu : Taylor2
+        The enclosure of ``y ↦ [x_s; u_s]``.
+    """
+
+    def __init__(self, xu: Taylor2) -> None:
+        self.xu = xu
+
+    def box(self, ylo: FloatArray, yhi: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Enclosures ``[x_s; u_s](Y_b)``, (N, n+m) each.
+
+        Parameters
+        ----------
+        ylo, yhi : numpy.ndarray
+            Shape (N, p): the y-boxes.
+
+        Returns
+        -------
+        lo, hi : numpy.ndarray
+            Shape (N, n+m).
+        """
+        lo, hi, _, _ = self.xu.enclose(ylo, yhi)
+        return lo, hi
+
+
+class StateFunctions:
+    """The ingredients of the terminal certificates that are functions of ``(x, u)`` only
+    (no steady-state map): the Hessians of ``φ``, the nominal ``f`` and the factors of P.
+
     * ``hess``: ``(x, u) ↦ [∂²F_i(x + d, u + K d)/∂d²]_{d=0}`` (n·n·n, i-major);
     * ``H = P^{1/2}``, ``G = P^{-1/2}``, ``C = I − G Q G`` (so ``MᵀM = C − S``).
+
+    Subclasses add ``steady``, the steady-state enclosure over y-boxes (closed form:
+    :class:`TerminalFunctions`; Krawczyk: :class:`~.implicit.ImplicitMatrices`).
 
     Parameters
     ----------
     plant : Plant
-        Needs ``closed_form`` (raises ``ValueError`` with :data:`NO_CLOSED_FORM` without).
+        The plant.
     K : numpy.ndarray
         Shape (m, n): the gain.
     P : numpy.ndarray
@@ -58,32 +93,17 @@ class TerminalFunctions:
         Shape (n, n): the state weight of the stage cost.
     """
 
+    steady: ClosedFormSteadyState | ImplicitSteadyState
+
     def __init__(self, plant: Plant, K: FloatArray, P: FloatArray, Q: FloatArray) -> None:
-        sym = steady_state_expressions(plant)
-        if sym is None:
-            raise ValueError(NO_CLOSED_FORM)
-        y, xs, us = sym
         n, m = plant.n, plant.m
         self.n, self.m, self.p = n, m, plant.p
         self.K = np.asarray(K, dtype=float)
         self.P = np.asarray(P, dtype=float)
         self.H, self.G = sqrt_factors(self.P)
         self.C = np.eye(n) - self.G @ np.asarray(Q, dtype=float) @ self.G
-        Kd, Hd, Gd = ca.DM(self.K), ca.DM(self.H), ca.DM(self.G)
+        Kd = ca.DM(self.K)
         w0 = ca.DM.zeros(plant.r)
-        fx, fu, _ = plant.jac(xs, us, w0)
-        AK = fx + ca.mtimes(fu, Kd)
-        M = ca.mtimes([Hd, AK, Gd])
-        S = ca.DM(self.C) - ca.mtimes(M.T, M)
-        self.ms = Taylor2(ca.vertcat(ca.vec(M), ca.vec(S)), y)
-        self.ms_numeric = ca.Function("ms", [y], [ca.vec(M), ca.vec(S)])
-        self.xu = Taylor2(ca.vertcat(xs, us), y)
-        xi = ca.SX.sym("xi", n)
-        s = ca.SX.sym("s")
-        delta = s * ca.mtimes(Gd, xi)
-        phi = plant.f(xs + delta, us + ca.mtimes(Kd, delta), w0) - xs
-        ehat = ca.mtimes(Hd, phi - ca.mtimes(AK, delta)) / s
-        self.ehat = MeanValue(ehat, ca.vertcat(y, xi), s)
         x, u = plant.x, plant.u
         d = ca.SX.sym("d", n)
         F = plant.f(x + d, u + ca.mtimes(Kd, d), w0)
@@ -111,6 +131,52 @@ class TerminalFunctions:
         jt = ca.vec(ca.jacobian(self._htri, self._w))
         d2 = ca.densify(ca.vec(ca.jacobian(jt, self._w)))
         return IntervalEvaluator(ca.Function("d2hess_phi", [self._w], [d2]))
+
+
+class TerminalFunctions(StateFunctions):
+    """SX ingredients of the terminal certificates for one (plant, K, P, Q), with their
+    interval enclosures, through the spec's closed form (besides those of
+    :class:`StateFunctions`):
+
+    * ``ms``: ``y ↦ [vec M(y); vec S(y)]`` (2n²), natural ∩ mean-value over y-boxes;
+    * ``xu``: ``y ↦ [x_s; u_s]`` (``steady``: the seam :class:`ClosedFormSteadyState`);
+    * ``ehat``: ``(y, ξ; s) ↦ ê = P^{1/2}(φ(sGξ; y) − A_K sGξ)/s`` (n), with ``∂ê/∂(y, ξ)``.
+
+    Parameters
+    ----------
+    plant : Plant
+        Needs ``closed_form`` (raises ``ValueError`` with :data:`NO_CLOSED_FORM` without).
+    K : numpy.ndarray
+        Shape (m, n): the gain.
+    P : numpy.ndarray
+        Shape (n, n): the terminal weight (positive definite).
+    Q : numpy.ndarray
+        Shape (n, n): the state weight of the stage cost.
+    """
+
+    def __init__(self, plant: Plant, K: FloatArray, P: FloatArray, Q: FloatArray) -> None:
+        sym = steady_state_expressions(plant)
+        if sym is None:
+            raise ValueError(NO_CLOSED_FORM)
+        super().__init__(plant, K, P, Q)
+        y, xs, us = sym
+        n = self.n
+        Kd, Hd, Gd = ca.DM(self.K), ca.DM(self.H), ca.DM(self.G)
+        w0 = ca.DM.zeros(plant.r)
+        fx, fu, _ = plant.jac(xs, us, w0)
+        AK = fx + ca.mtimes(fu, Kd)
+        M = ca.mtimes([Hd, AK, Gd])
+        S = ca.DM(self.C) - ca.mtimes(M.T, M)
+        self.ms = Taylor2(ca.vertcat(ca.vec(M), ca.vec(S)), y)
+        self.ms_numeric = ca.Function("ms", [y], [ca.vec(M), ca.vec(S)])
+        self.xu = Taylor2(ca.vertcat(xs, us), y)
+        self.steady = ClosedFormSteadyState(self.xu)
+        xi = ca.SX.sym("xi", n)
+        s = ca.SX.sym("s")
+        delta = s * ca.mtimes(Gd, xi)
+        phi = plant.f(xs + delta, us + ca.mtimes(Kd, delta), w0) - xs
+        ehat = ca.mtimes(Hd, phi - ca.mtimes(AK, delta)) / s
+        self.ehat = MeanValue(ehat, ca.vertcat(y, xi), s)
 
     @classmethod
     def for_design(cls, design: Design, plant: Plant) -> TerminalFunctions:
@@ -158,6 +224,21 @@ class TerminalFunctions:
         return YBoxData(
             Mlo, Mhi, Slo, Shi, dMlo, dMhi, np.minimum(lam, lam2), np.maximum(mu, mu2), d2M
         )
+
+    def lambda_mu(self, ylo: FloatArray, yhi: FloatArray) -> YBoxData:
+        """The bounds λ̄_b, μ_b on y-boxes (``lam``, ``mu`` of :meth:`matrices`, which
+        computes them with the rest).
+
+        Parameters
+        ----------
+        ylo, yhi : numpy.ndarray
+            Shape (N, p): the y-boxes.
+
+        Returns
+        -------
+        YBoxData
+        """
+        return self.matrices(ylo, yhi)
 
     def _corner_bounds(self, ex: Expansion) -> tuple[FloatArray, FloatArray]:
         """λ̄_b, μ_b from the first-order expansion at the box centre plus its remainder.

@@ -24,24 +24,43 @@ point. Boxes Z are found by ε-inflation (Rump 1983): a count of iterations, nev
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
+from ..design.types import Design
 from ..model.plant import Plant, steady_state, steady_state_equations
 from .forms import MeanValue
-from .functions import TerminalFunctions, interval_ms, lambda_mu_points, weyl_lambda_mu
+from .functions import (
+    StateFunctions,
+    TerminalFunctions,
+    YBoxData,
+    interval_ms,
+    lambda_mu_points,
+    weyl_lambda_mu,
+)
+from .implicit_forms import (
+    ImplicitEhat,
+    ImplicitMS,
+    ImplicitXU,
+    chain,
+    chain2_mag,
+    ehat_expression,
+    hessian_evaluator,
+)
 from .interval import IntervalEvaluator
 from .rounding import (
     INF,
     UNIT_ROUNDOFF,
     BoolArray,
     FloatArray,
+    IntArray,
     cmatmul,
     down,
     imatvec,
-    sqrt_factors,
     up,
 )
 
@@ -49,6 +68,11 @@ from .rounding import (
 INFLATION_STEPS = 12
 #: contraction steps ``Z ← K(Z) ∩ Z`` after a success (each keeps the zero)
 REFINE_STEPS = 3
+#: y-boxes whose enclosures one :class:`ImplicitSteadyState` keeps (the searches that share
+#: it bound the same boxes; beyond this many, new boxes are computed but not kept)
+CACHE_BOXES = 500_000
+#: refinement steps of the entrywise bound of ``|dz/dy|`` (:meth:`ImplicitSteadyState.derivative`)
+DERIVATIVE_STEPS = 4
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,6 +92,9 @@ class SteadyStateBoxes:
     contraction : numpy.ndarray
         Shape (N,): upper bound of ``‖I − C [∂G/∂z](Z)‖_∞`` on the final box (``< 1`` is a
         quantitative regularity margin; ``inf`` where not ok).
+    preconditioner : numpy.ndarray
+        Shape (N, n+m, n+m): the preconditioner ``C ≈ ∂G/∂z(z_c)⁻¹`` of each box (zero where
+        there is no centre).
     """
 
     zlo: FloatArray
@@ -75,10 +102,32 @@ class SteadyStateBoxes:
     ok: BoolArray
     centre: FloatArray
     contraction: FloatArray
+    preconditioner: FloatArray
+
+    def take(self, rows: IntArray) -> SteadyStateBoxes:
+        """The enclosures of some of the boxes.
+
+        Parameters
+        ----------
+        rows : numpy.ndarray
+            Shape (K,): indices of the boxes.
+
+        Returns
+        -------
+        SteadyStateBoxes
+        """
+        return SteadyStateBoxes(*(getattr(self, f.name)[rows] for f in dataclasses.fields(self)))
 
 
 class ImplicitSteadyState:
-    """Krawczyk enclosures of ``y ↦ (g_x(y), g_u(y))`` for one plant, built once.
+    """Krawczyk enclosures of ``y ↦ (g_x(y), g_u(y))`` for one plant, built once: the
+    implicit implementation of the steady-state enclosure seam (:meth:`box`; the closed-form
+    one is :class:`~.functions.ClosedFormSteadyState`), and of ``d(x_s, u_s)/dy``
+    (:meth:`derivative`).
+
+    The enclosures of the boxes it was asked for are kept (up to :data:`CACHE_BOXES` boxes,
+    keyed by the box bounds): the searches that share one instance (Ass. 3, 9, the LMIs,
+    the terminal certificates, ``L_g``) solve Newton and the Krawczyk test once per box.
 
     Parameters
     ----------
@@ -98,6 +147,16 @@ class ImplicitSteadyState:
         z, y = ca.SX.sym("z", self.nz), ca.SX.sym("y", plant.p)
         G, J = eqs(z, y)
         self._G = IntervalEvaluator(ca.Function("ss_G", [z, y], [ca.densify(G)]))
+        dGy = ca.densify(ca.vec(ca.jacobian(G, y)))
+        self._Gy = IntervalEvaluator(ca.Function("ss_Gy", [z, y], [dGy]))
+        self._Gy_numeric = ca.Function("ss_Gy_n", [z, y], [dGy])
+        # ∂G/∂y is constant (G = ((f − x)/d_x, (h − y)/d_y)): then d²z/dy² = −J⁻¹ G_zz[z', z']
+        self._gy_constant = not ca.depends_on(dGy, ca.vertcat(z, y))
+        hz = [ca.hessian(G[i], z)[0] for i in range(self.nz)]
+        self._Gzz = IntervalEvaluator(
+            ca.Function("ss_Gzz", [z, y], [ca.densify(ca.vertcat(*[ca.vec(h) for h in hz]))])
+        )
+        self._cache: dict[bytes, SteadyStateBoxes] = {}
         self._J = MeanValue(ca.densify(J), z)  # natural ∩ mean-value: converges as Z shrinks
         self._eqs = eqs
         self.scale = np.concatenate(
@@ -182,7 +241,8 @@ class ImplicitSteadyState:
             Shape (N, p): the boxes of y.
         centre : numpy.ndarray, optional
             Shape (N, n+m): numerical steady states at the box centres; by default
-            :func:`rnmpct_cli.model.plant.steady_state` (the admissible branch).
+            :func:`rnmpct_cli.model.plant.steady_state` (the admissible branch), and then
+            each box is solved once per instance (cache).
 
         Returns
         -------
@@ -190,6 +250,209 @@ class ImplicitSteadyState:
         """
         ylo = np.atleast_2d(np.asarray(ylo, dtype=float))
         yhi = np.atleast_2d(np.asarray(yhi, dtype=float))
+        if centre is not None:
+            return self._enclose(ylo, yhi, centre)
+        keys = [a.tobytes() + b.tobytes() for a, b in zip(ylo, yhi, strict=True)]
+        first: dict[bytes, int] = {}
+        for i, key in enumerate(keys):
+            if key not in self._cache:
+                first.setdefault(key, i)
+        if first:
+            rows = np.fromiter(first.values(), dtype=np.intp, count=len(first))
+            new = self._enclose(ylo[rows], yhi[rows], None)
+            fresh = {key: new.take(np.array([j])) for j, key in enumerate(first)}
+            room = max(CACHE_BOXES - len(self._cache), 0)
+            for key in list(fresh)[:room]:
+                self._cache[key] = fresh[key]
+        else:
+            fresh = {}
+        parts = [fresh[key] if key in fresh else self._cache[key] for key in keys]
+        return SteadyStateBoxes(
+            *(
+                np.concatenate([getattr(pt, f.name) for pt in parts])
+                for f in dataclasses.fields(SteadyStateBoxes)
+            )
+        )
+
+    def box(self, ylo: FloatArray, yhi: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """The seam of the terminal certificates: enclosures of ``[x_s; u_s](Y_b)``,
+        ``±inf`` where the Krawczyk test failed.
+
+        Parameters
+        ----------
+        ylo, yhi : numpy.ndarray
+            Shape (N, p): the y-boxes.
+
+        Returns
+        -------
+        lo, hi : numpy.ndarray
+            Shape (N, n+m).
+        """
+        ss = self.enclose(ylo, yhi)
+        return (
+            np.where(ss.ok[:, None], ss.zlo, -INF),
+            np.where(ss.ok[:, None], ss.zhi, INF),
+        )
+
+    def derivative(self, ylo: FloatArray, yhi: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Enclosures of ``dz/dy = −J⁻¹ ∂G/∂y`` (``z = (x_s, u_s)``, ``J = ∂G/∂z``) over the
+        y-boxes, through the Krawczyk preconditioner of each box.
+
+        For every ``J ∈ [J](Z)`` and ``B ∈ −[∂G/∂y](Z, Y_b)``, ``X = J⁻¹B`` solves
+        ``X = CB + (I − CJ)X``; with ``E = |I − C[J](Z)|`` (entrywise magnitude) and
+        ``ν = ‖E‖_∞ < 1``, each column obeys ``‖X_j‖_∞ ≤ ‖(CB)_j‖_∞ / (1 − ν)``, refined
+        :data:`DERIVATIVE_STEPS` times by ``|X| ≤ |CB| + E|X|`` (each step keeps a bound);
+        then ``X ∈ [CB] ± E U``. Outward rounded; ``±inf`` where the box is not enclosed or
+        ``ν ≥ 1``.
+
+        Parameters
+        ----------
+        ylo, yhi : numpy.ndarray
+            Shape (N, p): the y-boxes.
+
+        Returns
+        -------
+        lo, hi : numpy.ndarray
+            Shape (N, n+m, p).
+        """
+        ss = self.enclose(ylo, yhi)
+        N, k, p = ylo.shape[0], self.nz, self.p
+        ok = ss.ok.copy()
+        zlo = np.where(ok[:, None], ss.zlo, 0.0)
+        zhi = np.where(ok[:, None], ss.zhi, 0.0)
+        C = np.where(ok[:, None, None], ss.preconditioner, 0.0)
+        Jlo, Jhi = self._jacobian(zlo, zhi)
+        cjlo, cjhi = cmatmul(C, Jlo, Jhi)
+        eye = np.eye(k)
+        E = np.maximum(np.abs(down(eye - cjhi)), np.abs(up(eye - cjlo)))
+        nu = up(np.sum(E, axis=2) * (1 + 2 * (k + 1) * UNIT_ROUNDOFF)).max(axis=1)
+        (gylo,), (gyhi,), dom = self._Gy.evaluate([zlo, ylo], [zhi, yhi], return_domain=True)
+        # vec is column-major: entry (i, j) of the (k, p) matrix at j k + i
+        blo = -gyhi.reshape(N, p, k).transpose(0, 2, 1)
+        bhi = -gylo.reshape(N, p, k).transpose(0, 2, 1)
+        cblo, cbhi = cmatmul(C, blo, bhi)
+        cbm = np.maximum(np.abs(cblo), np.abs(cbhi))
+        ok &= ~dom & (nu < 1.0) & np.isfinite(cbm).all(axis=(1, 2))
+        ok &= np.isfinite(E).all(axis=(1, 2))
+        E = np.where(ok[:, None, None], E, 0.0)
+        cbm = np.where(ok[:, None, None], cbm, 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            col = up(cbm.max(axis=1) / down(1.0 - np.where(ok, nu, 0.0))[:, None])  # (N, p)
+        U = np.broadcast_to(col[:, None, :], (N, k, p)).copy()
+        EU = np.zeros_like(U)
+        for _ in range(DERIVATIVE_STEPS + 1):
+            EU = cmatmul(E, U, U)[1]
+            U = np.minimum(U, up(cbm + EU))
+        lo = np.where(ok[:, None, None], down(cblo - EU), -INF)
+        hi = np.where(ok[:, None, None], up(cbhi + EU), INF)
+        return lo, hi
+
+    def second_derivative(self, ylo: FloatArray, yhi: FloatArray) -> FloatArray:
+        """Bounds of ``|∂²z/∂y_k∂y_l|`` over the y-boxes, (N, n+m, p, p).
+
+        ``∂G/∂y`` is constant, so differentiating ``J z' = −∂G/∂y`` once more gives
+        ``J z''_kl = −Σ_ab ∂²G/∂z_a∂z_b z'_ak z'_bl``: ``|V| ≤ Σ_ab |G_zz| |z'| |z'|`` over
+        the box, then ``|z''| = |J⁻¹ V|`` bounded as in :meth:`derivative` (the column
+        bound through ``ν``, refined by ``|X| ≤ |C||V| + E|X|``). ``inf`` where the box is
+        not enclosed, ``ν ≥ 1`` or ``∂G/∂y`` is not constant.
+
+        Parameters
+        ----------
+        ylo, yhi : numpy.ndarray
+            Shape (N, p): the y-boxes.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (N, n+m, p, p).
+        """
+        N, k, p = ylo.shape[0], self.nz, self.p
+        ss = self.enclose(ylo, yhi)
+        dlo, dhi = self.derivative(ylo, yhi)
+        ok = ss.ok & np.isfinite(dlo).all(axis=(1, 2)) & np.isfinite(dhi).all(axis=(1, 2))
+        if not self._gy_constant:
+            ok &= False
+        zlo = np.where(ok[:, None], ss.zlo, 0.0)
+        zhi = np.where(ok[:, None], ss.zhi, 0.0)
+        (hlo,), (hhi,), dom = self._Gzz.evaluate([zlo, ylo], [zhi, yhi], return_domain=True)
+        Hm = np.maximum(np.abs(hlo), np.abs(hhi)).reshape(N, k, k, k)  # [i, b, a], symmetric
+        ok &= ~dom & np.isfinite(Hm).all(axis=(1, 2, 3))
+        Hm = np.where(ok[:, None, None, None], Hm, 0.0)
+        D = np.where(ok[:, None, None], np.maximum(np.abs(dlo), np.abs(dhi)), 0.0)
+        grow = 1.0 + 4.0 * (2 * k + 2) * UNIT_ROUNDOFF
+        V = up(np.einsum("niab,nak,nbl->nikl", Hm, D, D) * grow)  # (N, k, p, p)
+        E, nu, C = self._residual_matrix(ss, ok)
+        ok &= nu < 1.0
+        CV = up(np.einsum("nij,njkl->nikl", np.abs(C), V) * grow)
+        CV = np.where(ok[:, None, None, None], CV, 0.0).reshape(N, k, p * p)
+        U = self._inverse_bound(E, np.where(ok, nu, 0.0), CV)
+        U = U.reshape(N, k, p, p)
+        return np.where(ok[:, None, None, None], U, INF)
+
+    def _residual_matrix(
+        self, ss: SteadyStateBoxes, ok: BoolArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``E = |I − C [J](Z)|`` (N, k, k), ``ν ≥ ‖E‖_∞`` (N,) and C (zero where not ok)."""
+        k = self.nz
+        zlo = np.where(ok[:, None], ss.zlo, 0.0)
+        zhi = np.where(ok[:, None], ss.zhi, 0.0)
+        C = np.where(ok[:, None, None], ss.preconditioner, 0.0)
+        Jlo, Jhi = self._jacobian(zlo, zhi)
+        cjlo, cjhi = cmatmul(C, Jlo, Jhi)
+        eye = np.eye(k)
+        E = np.maximum(np.abs(down(eye - cjhi)), np.abs(up(eye - cjlo)))
+        E = np.where(ok[:, None, None] & np.isfinite(E), E, INF)
+        nu = up(np.sum(E, axis=2) * (1 + 2 * (k + 1) * UNIT_ROUNDOFF)).max(axis=1)
+        nu = np.where(np.isnan(nu), INF, nu)
+        return np.where(np.isfinite(E), E, 0.0), nu, C
+
+    @staticmethod
+    def _inverse_bound(E: FloatArray, nu: FloatArray, R: FloatArray) -> FloatArray:
+        """``U ≥ |X|`` (N, k, c) for every ``X = R' + (I − CJ) X`` with ``|R'| ≤ R`` and
+        ``|I − CJ| ≤ E``, ``‖E‖_∞ ≤ ν < 1``: ``‖X_j‖_∞ ≤ ‖R_j‖_∞/(1 − ν)``, refined
+        :data:`DERIVATIVE_STEPS` times by ``U ← min(U, R + E U)``."""
+        N, k, c = R.shape
+        with np.errstate(divide="ignore", invalid="ignore"):
+            col = up(R.max(axis=1) / down(1.0 - nu)[:, None])  # (N, c)
+        U = np.broadcast_to(col[:, None, :], (N, k, c)).copy()
+        for _ in range(DERIVATIVE_STEPS):
+            EU = cmatmul(E, U, U)[1]
+            U = np.minimum(U, up(R + EU))
+        return U
+
+    def derivative_points(self, ys: FloatArray) -> FloatArray:
+        """Floating-point ``dz/dy`` at the numerical steady states of the points (samples:
+        not certified).
+
+        Parameters
+        ----------
+        ys : numpy.ndarray
+            Shape (N, p): the points.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (N, n+m, p); NaN where no steady state was found.
+        """
+        N, k, p = ys.shape[0], self.nz, self.p
+        st = steady_state(self.plant, ys)
+        z = np.where(st.ok[:, None], np.hstack([st.x, st.u]), 0.0)
+        _, Jv = self._eqs.map(N)(z.T, ys.T)
+        J = np.asarray(Jv.full(), dtype=float).reshape(k, N, k).transpose(1, 0, 2)
+        Gy = np.asarray(self._Gy_numeric.map(N)(z.T, ys.T), dtype=float)
+        Gy = Gy.T.reshape(N, p, k).transpose(0, 2, 1)
+        out = np.full((N, k, p), np.nan)
+        for i in np.flatnonzero(st.ok):
+            try:
+                out[i] = -np.linalg.solve(J[i], Gy[i])
+            except np.linalg.LinAlgError:
+                continue
+        return out
+
+    def _enclose(
+        self, ylo: FloatArray, yhi: FloatArray, centre: FloatArray | None
+    ) -> SteadyStateBoxes:
+        """:meth:`enclose` of the boxes, without the cache."""
         N, k = ylo.shape[0], self.nz
         yc = 0.5 * (ylo + yhi)
         if centre is None:
@@ -253,7 +516,8 @@ class ImplicitSteadyState:
             out_lo[sel] = np.maximum(out_lo[sel], klo[good])
             out_hi[sel] = np.minimum(out_hi[sel], khi[good])
         centre_out = np.where(okc[:, None], zc, np.nan)
-        return SteadyStateBoxes(out_lo, out_hi, ok, centre_out, norm)
+        C = np.where(okc[:, None, None], C, 0.0)
+        return SteadyStateBoxes(out_lo, out_hi, ok, centre_out, norm, C)
 
 
 @dataclass(frozen=True, eq=False)
@@ -264,12 +528,14 @@ class LambdaMu:
     mu: FloatArray
 
 
-class ImplicitMatrices:
+class ImplicitMatrices(StateFunctions):
     """``M = P^{1/2} A_K P^{-1/2}`` and ``S = C − MᵀM`` (``C = I − P^{-1/2} Q P^{-1/2}``) of
     the linearisation at the steady states, enclosed over y-boxes without a closed form:
     as functions of ``z = (x_s, u_s)`` (natural ∩ mean-value) over the Krawczyk
-    enclosure of the box's steady states; the same interface as the closed-form
-    :class:`~.functions.TerminalFunctions` for :func:`~.linear.certify_linear`.
+    enclosure of the box's steady states; with the pieces of :class:`~.functions.StateFunctions`
+    and the seam ``steady`` (:class:`ImplicitSteadyState`), the interface of the closed-form
+    :class:`~.functions.TerminalFunctions` that :func:`~.linear.certify_linear`, the y-box
+    certificate (:mod:`.ybox`) and the remainder bound (:mod:`.remainder`) use.
 
     Parameters
     ----------
@@ -281,34 +547,138 @@ class ImplicitMatrices:
         Shape (n, n): the terminal weight.
     Q : numpy.ndarray
         Shape (n, n): the weight of the decrease.
+    steady : ImplicitSteadyState, optional
+        The enclosures of the steady states, shared with other certificates (and their
+        cache); a new one by default.
     """
 
-    def __init__(self, plant: Plant, K: FloatArray, P: FloatArray, Q: FloatArray) -> None:
+    def __init__(
+        self,
+        plant: Plant,
+        K: FloatArray,
+        P: FloatArray,
+        Q: FloatArray,
+        steady: ImplicitSteadyState | None = None,
+    ) -> None:
+        super().__init__(plant, K, P, Q)
         n = plant.n
-        self.n = n
         self.plant = plant
-        self.steady = ImplicitSteadyState(plant)
-        H, G = sqrt_factors(np.asarray(P, dtype=float))
-        C = np.eye(n) - G @ np.asarray(Q, dtype=float) @ G
+        self.steady = steady if steady is not None else ImplicitSteadyState(plant)
         z = ca.SX.sym("z", n + plant.m)
         fx, fu, _ = plant.jac(z[:n], z[n:], ca.DM.zeros(plant.r))
-        AK = fx + ca.mtimes(fu, ca.DM(np.asarray(K, dtype=float)))
-        M = ca.mtimes([ca.DM(H), AK, ca.DM(G)])
-        S = ca.DM(C) - ca.mtimes(M.T, M)
-        self.ms = MeanValue(ca.vertcat(ca.vec(M), ca.vec(S)), z)
+        AK = fx + ca.mtimes(fu, ca.DM(self.K))
+        M = ca.mtimes([ca.DM(self.H), AK, ca.DM(self.G)])
+        S = ca.DM(self.C) - ca.mtimes(M.T, M)
+        ms = ca.vertcat(ca.vec(M), ca.vec(S))
+        self.ms_z = MeanValue(ms, z)
         self.numeric = ca.Function("ms_z", [z], [ca.vec(M), ca.vec(S)])
+        self._ms_expr, self._z = ms, z
+        # the y-forms of the directional certificate, by the chain rule (implicit_forms)
+        self.xu = ImplicitXU(self.steady)
+        self.ms = ImplicitMS(self.ms_z, self.steady)
 
-    def matrices(self, ylo: FloatArray, yhi: FloatArray) -> LambdaMu:
-        """λ̄_b, μ_b on the y-boxes (N, p); ``inf`` / ``-inf`` where the steady states of a
-        box are not enclosed."""
-        ss = self.steady.enclose(ylo, yhi)
-        zlo = np.where(ss.ok[:, None], ss.zlo, 0.0)
-        zhi = np.where(ss.ok[:, None], ss.zhi, 0.0)
-        glo, ghi, _, _ = self.ms.enclose(zlo, zhi)
-        lam, mu = weyl_lambda_mu(*interval_ms(glo, ghi, self.n))
-        lam = np.where(ss.ok & np.isfinite(lam), lam, INF)
-        mu = np.where(ss.ok & np.isfinite(mu), mu, -INF)
+    @functools.cached_property
+    def ehat(self) -> ImplicitEhat:
+        """``(y, ξ; s) ↦ ê`` (:class:`~.implicit_forms.ImplicitEhat`; built on first use:
+        only the directional certificate needs it)."""
+        e, z, xi, s = ehat_expression(self.plant, self.K, self.H, self.G)
+        return ImplicitEhat(MeanValue(e, ca.vertcat(z, xi), s), self.steady, self.n, self.p)
+
+    @functools.cached_property
+    def _ms_hess(self) -> IntervalEvaluator:
+        """The z-Hessians of the entries of ``vec M`` (for ``|∂²M/∂y²|``)."""
+        return hessian_evaluator(self._ms_expr[: self.n * self.n], self._z)
+
+    @classmethod
+    def for_design(
+        cls, design: Design, plant: Plant, steady: ImplicitSteadyState | None = None
+    ) -> ImplicitMatrices:
+        """The ingredients of a design: its ``gain.K``, ``gain.P`` and ``spec.Q``.
+
+        Parameters
+        ----------
+        design : Design
+            Needs ``gain``.
+        plant : Plant
+            Its steady-state equations (``p = m``).
+        steady : ImplicitSteadyState, optional
+            Shared enclosures of the steady states.
+
+        Returns
+        -------
+        ImplicitMatrices
+        """
+        return cls(plant, design.gain.K, design.gain.P, design.spec.Q, steady)
+
+    def lambda_mu(self, ylo: FloatArray, yhi: FloatArray) -> LambdaMu:
+        """λ̄_b, μ_b on the y-boxes (N, p) alone (what :func:`~.linear.certify_linear` and
+        the y-box certificate read), from ``[M]``, ``[S]`` over the Krawczyk enclosures;
+        ``inf`` / ``-inf`` where the steady states of a box are not enclosed.
+
+        Parameters
+        ----------
+        ylo, yhi : numpy.ndarray
+            Shape (N, p): the y-boxes.
+
+        Returns
+        -------
+        LambdaMu
+        """
+        glo, ghi, _, _ = self.ms.enclose_z(ylo, yhi)
+        ok = np.isfinite(glo).all(axis=1) & np.isfinite(ghi).all(axis=1)
+        lam, mu = weyl_lambda_mu(
+            *interval_ms(np.where(ok[:, None], glo, 0.0), np.where(ok[:, None], ghi, 0.0), self.n)
+        )
+        lam = np.where(ok & np.isfinite(lam), lam, INF)
+        mu = np.where(ok & np.isfinite(mu), mu, -INF)
         return LambdaMu(lam, mu)
+
+    def matrices(self, ylo: FloatArray, yhi: FloatArray) -> YBoxData:
+        """Interval ``[M]``, ``[S]``, ``∂M/∂y``, ``|∂²M/∂y²|`` and the bounds λ̄_b, μ_b on
+        y-boxes (N, p), as :meth:`~.functions.TerminalFunctions.matrices`: over the
+        Krawczyk enclosure ``Z_b`` of the box's steady states, the y-derivatives by the
+        chain rule (:mod:`.implicit_forms`); ``λ̄_b = inf`` / ``μ_b = -inf`` where the steady
+        states of a box are not enclosed.
+
+        Parameters
+        ----------
+        ylo, yhi : numpy.ndarray
+            Shape (N, p): the y-boxes.
+
+        Returns
+        -------
+        YBoxData
+        """
+        n, p = self.n, self.p
+        N, nn = ylo.shape[0], n * n
+        glo, ghi, jlo, jhi = self.ms.enclose_z(ylo, yhi)
+        ok = np.isfinite(glo).all(axis=1) & np.isfinite(ghi).all(axis=1)
+        Mlo, Mhi, Slo, Shi = interval_ms(
+            np.where(ok[:, None], glo, 0.0), np.where(ok[:, None], ghi, 0.0), n
+        )
+        lam, mu = weyl_lambda_mu(Mlo, Mhi, Slo, Shi)
+        lam = np.where(ok & np.isfinite(lam), lam, INF)
+        mu = np.where(ok & np.isfinite(mu), mu, -INF)
+        dlo, dhi = self.steady.derivative(ylo, yhi)
+        mlo, mhi = chain(jlo[:, :nn], jhi[:, :nn], dlo, dhi)  # (N, n², p)
+        dMlo = mlo.reshape(N, n, n, p).transpose(0, 2, 1, 3)
+        dMhi = mhi.reshape(N, n, n, p).transpose(0, 2, 1, 3)
+        zlo, zhi = self.steady.box(ylo, yhi)
+        zok = np.isfinite(zlo).all(axis=1) & np.isfinite(zhi).all(axis=1)
+        k = self.n + self.plant.m
+        res = self._ms_hess.evaluate_flat_detailed(
+            np.where(zok[:, None], zlo, 0.0), np.where(zok[:, None], zhi, 0.0)
+        )
+        hm = np.where(res.domain, INF, np.maximum(np.abs(res.lo), np.abs(res.hi)))
+        hm = np.where(zok[:, None], hm, INF).reshape(N, nn, k, k)
+        d2 = chain2_mag(
+            hm,
+            np.maximum(np.abs(jlo[:, :nn]), np.abs(jhi[:, :nn])),
+            np.maximum(np.abs(dlo), np.abs(dhi)),
+            self.steady.second_derivative(ylo, yhi),
+        )
+        d2M = d2.reshape(N, n, n, p, p).transpose(0, 2, 1, 3, 4)
+        return YBoxData(Mlo, Mhi, Slo, Shi, dMlo, dMhi, lam, mu, d2M)
 
     def numeric_lambda_mu(self, ys: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Floating-point ``‖M‖₂²`` and ``λ_min(S)`` at the numerical steady states of
@@ -319,12 +689,21 @@ class ImplicitMatrices:
         return np.where(st.ok, lam, np.nan), np.where(st.ok, mu, np.nan)
 
 
+#: the terminal ingredients of either implementation of the steady-state seam
+TerminalIngredients = TerminalFunctions | ImplicitMatrices
+
+
 def terminal_matrices(
-    plant: Plant, K: FloatArray, P: FloatArray, Q: FloatArray
+    plant: Plant,
+    K: FloatArray,
+    P: FloatArray,
+    Q: FloatArray,
+    steady: ImplicitSteadyState | None = None,
 ) -> TerminalFunctions | ImplicitMatrices | None:
-    """The enclosures of ``M``, ``S`` over y-boxes for one ``(plant, K, P, Q)``: through the
-    closed form (:class:`~.functions.TerminalFunctions`) when the plant has one, else over
-    the Krawczyk enclosures (:class:`ImplicitMatrices`); None without either (``p != m``).
+    """The terminal ingredients for one ``(plant, K, P, Q)``, the enclosures of ``M``, ``S``
+    and of the steady states over y-boxes among them: through the closed form
+    (:class:`~.functions.TerminalFunctions`) when the plant has one, else over the Krawczyk
+    enclosures (:class:`ImplicitMatrices`); None without either (``p != m``).
 
     Parameters
     ----------
@@ -336,6 +715,9 @@ def terminal_matrices(
         Shape (n, n): the terminal weight.
     Q : numpy.ndarray
         Shape (n, n): the weight of the decrease.
+    steady : ImplicitSteadyState, optional
+        Without a closed form: shared enclosures of the steady states (a new one by
+        default).
 
     Returns
     -------
@@ -344,5 +726,27 @@ def terminal_matrices(
     if plant.closed_form is not None:
         return TerminalFunctions(plant, K, P, Q)
     if plant.p == plant.m:
-        return ImplicitMatrices(plant, K, P, Q)
+        return ImplicitMatrices(plant, K, P, Q, steady)
     return None
+
+
+def design_terminal_functions(
+    design: Design, plant: Plant, steady: ImplicitSteadyState | None = None
+) -> TerminalFunctions | ImplicitMatrices | None:
+    """:func:`terminal_matrices` of a design: its ``gain.K``, ``gain.P`` and ``spec.Q``.
+
+    Parameters
+    ----------
+    design : Design
+        Needs ``gain``.
+    plant : Plant
+        The plant.
+    steady : ImplicitSteadyState, optional
+        Without a closed form: shared enclosures of the steady states.
+
+    Returns
+    -------
+    TerminalFunctions or ImplicitMatrices or None
+    """
+    g = design.gain
+    return terminal_matrices(plant, g.K, g.P, design.spec.Q, steady)

@@ -16,7 +16,7 @@ import math
 from ..design.types import Design, terminal_inflation
 from ..model.plant import Plant
 from .admissibility import AdmissibilityCertificate, certify_admissibility, room_cap
-from .functions import TerminalFunctions
+from .implicit import ImplicitSteadyState, TerminalIngredients, design_terminal_functions
 from .linear import LinearCertificate, certify_linear
 from .steady_state import premise_failure
 from .terminal import MAX_BOXES, DirectionalCertificate, certify_terminal
@@ -32,7 +32,7 @@ def level_search(
     plant: Plant,
     adm: AdmissibilityCertificate,
     linear: LinearCertificate,
-    fns: TerminalFunctions,
+    fns: TerminalIngredients,
     max_boxes: int = MAX_BOXES,
     max_trials: int = MAX_TRIALS,
     factor: float = 0.9,
@@ -47,12 +47,12 @@ def level_search(
     design : Design
         Needs ``gain``, ``tubes`` and ``setpoints``.
     plant : Plant
-        Needs ``closed_form``.
+        A closed form, or a square steady-state system (Krawczyk enclosures).
     adm : AdmissibilityCertificate
         Gives the room cap (:func:`~.admissibility.room_cap`).
     linear : LinearCertificate
         λ̄, μ and the y-boxes, reused by every trial.
-    fns : TerminalFunctions
+    fns : TerminalFunctions or ImplicitMatrices
         Reused by every trial (with its caches).
     max_boxes : int
         Box budget of each trial (:func:`~.terminal.certify_terminal`).
@@ -114,6 +114,7 @@ def certified_level(
     max_boxes: int = MAX_BOXES,
     max_trials: int = MAX_TRIALS,
     tol: float = 1e-3,
+    steady: ImplicitSteadyState | None = None,
 ) -> float:
     """The largest ρ at which Ass. 7.2, 7.3 (certified room over Y_t), 7.5 and
     eq. (rnmpct_lyap_ineq) are all certified for every ``y_s ∈ Y_t``; ``0.0`` if none.
@@ -129,25 +130,32 @@ def certified_level(
     design : Design
         Needs ``gain``, ``tubes`` and ``setpoints``.
     plant : Plant
-        Needs ``closed_form``.
+        A closed form, or a square steady-state system (``p = m``: Krawczyk enclosures).
     max_boxes : int
         Box budget of each directional trial (the admissibility and λ̄, μ keep their own).
     max_trials : int
         Trials of the level search (scan and bisection).
     tol : float
         Relative tolerance of the admissibility bounds against their sampled values.
+    steady : ImplicitSteadyState, optional
+        Without a closed form: the Krawczyk enclosures of the steady states, shared with
+        the caller's other certificates.
 
     Returns
     -------
     float
-        The largest certified ρ, ``0.0`` if none (or without a closed-form steady state).
+        The largest certified ρ, ``0.0`` if none (or without a closed-form steady state
+        when ``p != m``).
     """
-    if plant.closed_form is None or premise_failure(design, plant):
+    if plant.closed_form is not None and premise_failure(design, plant):
         return 0.0
-    adm = certify_admissibility(design, plant, tol=tol)
+    if plant.closed_form is None and steady is None and plant.p == plant.m:
+        steady = ImplicitSteadyState(plant)
+    adm = certify_admissibility(design, plant, tol=tol, steady=steady)
     if adm is None or not adm.admissible:
         return 0.0
-    fns = TerminalFunctions.for_design(design, plant)
+    fns = design_terminal_functions(design, plant, steady)
+    assert fns is not None
     linear = certify_linear(design, plant, functions=fns)
     assert linear is not None
     rho, _ = level_search(design, plant, adm, linear, fns, max_boxes, max_trials)

@@ -110,7 +110,7 @@ def _linear_bnb(
     mu_ok = mu_target - tol * max(abs(mu_target), 1e-6)
 
     def bound(bx: Boxes) -> _Bounded:
-        data = fns.matrices(bx.lo, bx.hi)
+        data = fns.lambda_mu(bx.lo, bx.hi)
         return _Bounded(bx.lo, bx.hi, data.lam, data.mu)
 
     def settle(it: _Bounded) -> BoolArray:

@@ -21,7 +21,7 @@ from ..design.types import Design, terminal_inflation
 from ..model.plant import Plant
 from ..sets.ellipsoid import rho_omega as omega_level
 from ..sets.ellipsoid import support_widths
-from .functions import TerminalFunctions
+from .implicit import TerminalIngredients, design_terminal_functions
 from .linear import LinearCertificate, certify_linear
 from .rounding import INF, LINALG_SAFETY, UNIT_ROUNDOFF, FloatArray, down, mag, sqrt_factors, up
 
@@ -102,7 +102,7 @@ def remainder_eta(H_bar: FloatArray, P: FloatArray) -> tuple[float, FloatArray]:
 
 
 def certify_remainder(
-    fns: TerminalFunctions,
+    fns: TerminalIngredients,
     ylo: FloatArray,
     yhi: FloatArray,
     s: float,
@@ -115,7 +115,9 @@ def certify_remainder(
 
     Parameters
     ----------
-    fns : TerminalFunctions
+    fns : TerminalFunctions or ImplicitMatrices
+        The ingredients; the steady states of the boxes come from its seam ``steady``
+        (closed form or Krawczyk enclosures).
     ylo, yhi : numpy.ndarray
         Shape (B, p): y-boxes covering Y_t.
     s : float
@@ -130,7 +132,7 @@ def certify_remainder(
     RemainderBound
     """
     n, m = fns.n, fns.m
-    xlo, xhi, _, _ = fns.xu.enclose(ylo, yhi)
+    xlo, xhi = fns.steady.box(ylo, yhi)
     rad = np.concatenate([up(s * sig_x * (1 + 1e-12)), up(s * sig_u * (1 + 1e-12))])
     rlo = down(xlo - rad[None, :])
     rhi = up(xhi + rad[None, :])
@@ -173,7 +175,7 @@ def remainder_bound(
     design : Design
         Needs ``gain``, ``tubes``, ``setpoints`` and ``level`` (unless ``s`` is given).
     plant : Plant
-        Needs ``closed_form``.
+        A closed form, or a square steady-state system (``p = m``: Krawczyk enclosures).
     s : float, optional
         Radius; ``√ρ_Ω`` of the design's level by default.
     linear : LinearCertificate, optional
@@ -184,11 +186,11 @@ def remainder_bound(
     Returns
     -------
     RemainderBound or None
-        ``None`` without a closed-form steady state.
+        ``None`` without a closed-form steady state when ``p != m``.
     """
-    if plant.closed_form is None:
+    fns = design_terminal_functions(design, plant)
+    if fns is None:
         return None
-    fns = TerminalFunctions.for_design(design, plant)
     if linear is None:
         linear = certify_linear(design, plant, functions=fns)
     assert linear is not None

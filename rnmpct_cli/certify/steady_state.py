@@ -7,6 +7,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
@@ -27,6 +28,9 @@ from .bnb import (
     pruner,
 )
 from .forms import Taylor2
+
+if TYPE_CHECKING:
+    from .implicit import ImplicitSteadyState
 from .rounding import (
     INF,
     LINALG_SAFETY,
@@ -205,7 +209,7 @@ def _closed_form_norms(
 
 
 def _implicit_norms(
-    plant: Plant,
+    plant: Plant, steady: ImplicitSteadyState | None = None
 ) -> tuple[Callable[[FloatArray, FloatArray], FloatArray], Callable[[FloatArray], FloatArray]]:
     """Without a closed form: the Krawczyk contraction ``‖I − C [∂G/∂z](Z)‖_∞`` of each
     y-box (:class:`~.implicit.ImplicitSteadyState`; ``inf`` where the test fails), and
@@ -213,7 +217,7 @@ def _implicit_norms(
     from ..model.plant import steady_state
     from .implicit import ImplicitSteadyState
 
-    imp = ImplicitSteadyState(plant)
+    imp = steady if steady is not None else ImplicitSteadyState(plant)
     k = plant.n + plant.m
     Jf = ca.Function("J_ss", [plant.x, plant.u], [ca.densify(plant.steady_state_jacobian_expr())])
 
@@ -236,6 +240,7 @@ def certify_steady_state_jacobian(
     target: float = 0.5,
     max_boxes: int = 100_000,
     n_samples: int = 2000,
+    steady: ImplicitSteadyState | None = None,
 ) -> JacobianCertificate | None:
     """Certify that ``J(y)`` is non-singular on all of ``Y_t`` (Ass. 3).
 
@@ -256,6 +261,9 @@ def certify_steady_state_jacobian(
         Box budget of the branch and bound.
     n_samples : int
         Samples of Y_t for the reported inverse condition number.
+    steady : ImplicitSteadyState, optional
+        Without a closed form: the enclosures of the steady states, shared with the other
+        certificates (and their cache).
 
     Returns
     -------
@@ -266,7 +274,10 @@ def certify_steady_state_jacobian(
     if plant.p != plant.m:
         return None
     sym = steady_state_expressions(plant)
-    norms, points = _implicit_norms(plant) if sym is None else _closed_form_norms(plant, sym)
+    if sym is None:
+        norms, points = _implicit_norms(plant, steady)
+    else:
+        norms, points = _closed_form_norms(plant, sym)
     poly = design.setpoints.polytope
     ys = poly.interior_samples(n_samples, seed=5)
     sv = np.linalg.svd(np.nan_to_num(points(ys)), compute_uv=False)
@@ -289,38 +300,174 @@ def certify_steady_state_jacobian(
 
 
 def certified_steady_state_lipschitz(
-    design: Design, plant: Plant, *, max_boxes: int = 2_000_000
+    design: Design,
+    plant: Plant,
+    *,
+    max_boxes: int = 2_000_000,
+    steady: ImplicitSteadyState | None = None,
 ) -> float | None:
     """A certified ``L_g ≥ sup_{y ∈ Y_t} ‖∂x_s/∂y‖₂`` (Ass. 10): the spectral norm of the
-    matrix of certified ``sup |∂g_x,i/∂y_j|`` over the bounding box of Y_t (convex, so a
-    Lipschitz constant of g_x there; ``‖J‖₂ ≤ ‖ |J| ‖₂`` and the norm of a nonnegative
-    matrix grows with its entries), widened by a relative 1e-10 for the SVD.
+    matrix of certified ``sup |∂g_x,i/∂y_j|`` (``‖J‖₂ ≤ ‖ |J| ‖₂`` and the norm of a
+    nonnegative matrix grows with its entries), widened by a relative 1e-10 for the SVD.
+
+    With a closed form the entries are bounded over the bounding box of Y_t (convex, so a
+    Lipschitz constant of g_x there); without one, over y-boxes covering Y_t (itself
+    convex) from the Krawczyk enclosures of ``∂(x_s, u_s)/∂y = −J⁻¹ ∂G/∂y``
+    (:func:`implicit_lipschitz_table`).
 
     Parameters
     ----------
     design : Design
         Needs ``setpoints``.
     plant : Plant
-        Needs ``closed_form``.
+        A closed form, or a square steady-state system (``p = m``).
     max_boxes : int
-        Box budget of :func:`~rnmpct_cli.certify.branch_and_bound.certified_abs_sup`.
+        Box budget of :func:`~rnmpct_cli.certify.branch_and_bound.certified_abs_sup`
+        (closed form) or of the search over y-boxes (at most :data:`IMPLICIT_LG_BOXES`).
+    steady : ImplicitSteadyState, optional
+        Without a closed form: the enclosures of the steady states, shared with the other
+        certificates (and their cache).
 
     Returns
     -------
     float or None
-        ``L_g``; ``None`` without a closed-form steady state.
+        ``L_g``; ``None`` without a closed-form steady state when ``p != m``.
     """
     from .branch_and_bound import certified_abs_sup
 
     sym = steady_state_expressions(plant)
     if sym is None:
-        return None
-    y, xs, _ = sym
-    fun = ca.Function("dgx_dy", [y], [ca.densify(ca.vec(ca.jacobian(xs, y)))])
-    V = design.setpoints.polytope.vertices
-    res = certified_abs_sup(fun, V.min(axis=0), V.max(axis=0), max_boxes=max_boxes)
-    J = np.asarray(res.upper, dtype=float).reshape(plant.p, plant.n).T
+        if plant.p != plant.m:
+            return None
+        table = implicit_lipschitz_table(
+            design, plant, max_boxes=min(max_boxes, IMPLICIT_LG_BOXES), steady=steady
+        )
+        J = table.upper
+    else:
+        y, xs, _ = sym
+        fun = ca.Function("dgx_dy", [y], [ca.densify(ca.vec(ca.jacobian(xs, y)))])
+        V = design.setpoints.polytope.vertices
+        res = certified_abs_sup(fun, V.min(axis=0), V.max(axis=0), max_boxes=max_boxes)
+        J = np.asarray(res.upper, dtype=float).reshape(plant.p, plant.n).T
+    if not np.isfinite(J).all():
+        return INF
     return float(up(np.linalg.norm(J, 2) * (1 + LINALG_SAFETY)))
+
+
+#: box budget of the search of :func:`implicit_lipschitz_table` by default
+IMPLICIT_LG_BOXES = 20_000
+
+
+@dataclass(frozen=True, eq=False)
+class SteadyStateDerivativeTable:
+    """Certified entrywise bounds of ``|∂x_s/∂y|`` over Y_t without a closed form.
+
+    Attributes
+    ----------
+    upper : numpy.ndarray
+        Shape (n, p): ``sup_{y ∈ Y_t} |∂x_s,i/∂y_j| ≤ upper_ij`` (``inf`` where a box was
+        not enclosed).
+    sampled : numpy.ndarray
+        Shape (n, p): the maximum of ``|∂x_s,i/∂y_j|`` at the numerical steady states of
+        samples of Y_t (a lower bound of the supremum).
+    n_boxes : int
+        y-boxes bounded.
+    converged : bool
+        Every leaf within the tolerance of the sampled maxima.
+    unsettled : int
+        Leaves left because the box budget was spent (their bounds are folded in).
+    """
+
+    upper: FloatArray
+    sampled: FloatArray
+    n_boxes: int
+    converged: bool
+    unsettled: int
+
+
+@dataclass(frozen=True, eq=False)
+class _Derivative(Batch):
+    """y-boxes (N, p) with their bounds of ``|∂x_s/∂y|`` (N, n, p)."""
+
+    lo: FloatArray
+    hi: FloatArray
+    mag: FloatArray
+
+
+def implicit_lipschitz_table(
+    design: Design,
+    plant: Plant,
+    *,
+    tol: float = 0.01,
+    max_boxes: int = IMPLICIT_LG_BOXES,
+    n_samples: int = 500,
+    steady: ImplicitSteadyState | None = None,
+) -> SteadyStateDerivativeTable:
+    """Certified ``sup |∂x_s,i/∂y_j|`` over Y_t from Krawczyk enclosures (no closed form).
+
+    Branch and bound over y-boxes from the bounding box of Y_t (boxes outside dropped;
+    Y_t is convex, so a bound of the derivative on it is a Lipschitz constant there): on
+    each box :meth:`~.implicit.ImplicitSteadyState.derivative` encloses
+    ``∂(x_s, u_s)/∂y`` for the branch through the box's centre steady state; a leaf is
+    settled when every entry is within ``tol`` of the sampled maximum (relative to the
+    largest sampled entry) or its relative width is ``≤ 1e-6``. The table is the
+    entrywise maximum over all leaves, settled or not (sound whatever the budget).
+
+    Parameters
+    ----------
+    design : Design
+        Needs ``setpoints``.
+    plant : Plant
+        A square steady-state system (``p = m``).
+    tol : float
+        Relative tolerance against the sampled maxima.
+    max_boxes : int
+        Box budget.
+    n_samples : int
+        Samples of Y_t for the targets.
+    steady : ImplicitSteadyState, optional
+        Shared enclosures of the steady states (a new one by default).
+
+    Returns
+    -------
+    SteadyStateDerivativeTable
+    """
+    from .implicit import ImplicitSteadyState
+
+    imp = steady if steady is not None else ImplicitSteadyState(plant)
+    n = plant.n
+    poly = design.setpoints.polytope
+    ys = poly.interior_samples(n_samples, seed=7)
+    pts = np.abs(imp.derivative_points(ys)[:, :n, :])
+    sampled = np.nanmax(np.where(np.isfinite(pts), pts, np.nan), axis=0)
+    sampled = np.where(np.isfinite(sampled), sampled, 0.0)
+    target = sampled * (1.0 + tol) + tol * float(sampled.max(initial=0.0))
+    root, scale = polytope_root(poly)
+
+    def bound(bx: Boxes) -> _Derivative:
+        lo, hi = imp.derivative(bx.lo, bx.hi)
+        return _Derivative(bx.lo, bx.hi, np.maximum(np.abs(lo), np.abs(hi))[:, :n, :])
+
+    def settle(it: _Derivative) -> BoolArray:
+        ok = (it.mag <= target[None]).all(axis=(1, 2))
+        return ok | ~(((it.hi - it.lo) / scale).max(axis=1) > 1e-6)
+
+    def fold(acc: FloatArray, it: _Derivative) -> FloatArray:
+        return np.maximum(acc, it.mag.max(axis=0))
+
+    def split(it: _Derivative, _n: int) -> tuple[Boxes, IntArray]:
+        return bisect_widest(it.lo, it.hi, scale), np.zeros(0, dtype=np.intp)
+
+    search = Search(bound, settle, fold, split, prune=pruner(poly))
+    res = branch_and_bound(root, search, np.zeros((n, plant.p)), Budget(max_boxes))
+    upper = np.where(np.isnan(res.value), INF, res.value)
+    return SteadyStateDerivativeTable(
+        upper=upper,
+        sampled=sampled,
+        n_boxes=res.n_boxes,
+        converged=bool(res.converged and (upper <= target).all()),
+        unsettled=res.unsettled,
+    )
 
 
 def premise_failure(design: Design, plant: Plant, n_samples: int = 500) -> str:

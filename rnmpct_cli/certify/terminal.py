@@ -41,7 +41,7 @@ from .bnb import (
     outside_polytope,
 )
 from .directional import Level, ball_beta, parallel_box_bounds, split_vertices, vertex_values
-from .functions import TerminalFunctions
+from .implicit import TerminalIngredients, design_terminal_functions
 from .linear import LinearCertificate, certify_linear
 from .remainder import certify_remainder, decrease_margin
 from .rounding import INF, REL_SAFETY, BoolArray, FloatArray, IntArray, sqnorm_dn, sqnorm_up, up
@@ -335,7 +335,7 @@ class _Directional:
 
 
 def _directional_bnb(
-    fns: TerminalFunctions,
+    fns: TerminalIngredients,
     poly: Polytope,
     s: float,
     kappa2: float,
@@ -390,7 +390,7 @@ def _directional_bnb(
 
 
 def _inner_radius(
-    fns: TerminalFunctions,
+    fns: TerminalIngredients,
     linear: LinearCertificate,
     s: float,
     candidates: Sequence[float] = (0.6, 0.5, 0.4, 0.35, 0.3, 0.25, 0.2, 0.15, 0.1, 0.06, 0.03),
@@ -426,7 +426,7 @@ def certify_terminal(
     *,
     linear: LinearCertificate | None = None,
     max_boxes: int = MAX_BOXES,
-    functions: TerminalFunctions | None = None,
+    functions: TerminalIngredients | None = None,
     method: TerminalMethod | None = None,
 ) -> DirectionalCertificate | None:
     """Certificate of Ass. 7.5 and eq. (rnmpct_lyap_ineq) at level ρ, for all ``y ∈ Y_t``
@@ -446,7 +446,9 @@ def certify_terminal(
         Needs ``gain``, ``tubes`` (for ``c = omega_inflation(P, F(N_p−1))``) and
         ``setpoints``.
     plant : Plant
-        Needs ``closed_form``.
+        A closed form, or a square steady-state system (``p = m``): then the steady states
+        of each y-box come from their Krawczyk enclosures, and the y-derivatives the
+        directional bounds need from the chain rule (:mod:`.implicit_forms`).
     rho : float
         The level ρ (``ρ_Ω = (√ρ + c)²``).
     linear : LinearCertificate, optional
@@ -456,8 +458,9 @@ def certify_terminal(
         :func:`directional_budget` to bound its memory); when spent, the certificate says
         not certified (the bounds found so far are reported, they are sound) and how many
         boxes it left unsettled.
-    functions : TerminalFunctions, optional
-        Reused (its enclosure caches too); built from the design if absent.
+    functions : TerminalFunctions or ImplicitMatrices, optional
+        Reused (its enclosure caches too); built from the design if absent
+        (:func:`~.implicit.design_terminal_functions`).
     method : TerminalMethod, optional
         Force the y-box certificate alone (``YBOX``) or allow the directional fallback
         whatever the dimensions (``DIRECTIONAL``); ``None``: the rule above.
@@ -465,14 +468,15 @@ def certify_terminal(
     Returns
     -------
     DirectionalCertificate or None
-        ``None`` without a closed-form steady state.
+        ``None`` without a closed-form steady state when ``p != m``.
     """
     t0 = time.perf_counter()
-    if plant.closed_form is None:
+    fns = functions or design_terminal_functions(design, plant)
+    if fns is None:
         return None
-    fns = functions or TerminalFunctions.for_design(design, plant)
     if linear is None:
         linear = certify_linear(design, plant, functions=fns)
+        assert linear is not None
     c = terminal_inflation(design)
     rho_omega = omega_level(rho, c)
     s = math.sqrt(rho_omega)

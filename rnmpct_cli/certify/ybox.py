@@ -54,7 +54,7 @@ from .bnb import (
     outside_polytope,
 )
 from .directional import _beta, _xi_hessian_mag
-from .functions import TerminalFunctions
+from .implicit import TerminalIngredients
 from .rounding import (
     INF,
     REL_SAFETY,
@@ -143,7 +143,7 @@ def _batch_size(n: int, m: int) -> int:
 
 
 def box_betas(
-    fns: TerminalFunctions,
+    fns: TerminalIngredients,
     ylo: FloatArray,
     yhi: FloatArray,
     s: float,
@@ -165,8 +165,9 @@ def box_betas(
 
     Parameters
     ----------
-    fns : TerminalFunctions
-        The ingredients (``hess``, ``xu``, ``P``, ``K``).
+    fns : TerminalFunctions or ImplicitMatrices
+        The ingredients (``hess``, ``P``, ``K`` and the steady-state enclosure ``steady``,
+        closed form or Krawczyk).
     ylo, yhi : numpy.ndarray
         Shape (N, p): the y-boxes.
     s : float
@@ -194,7 +195,7 @@ def box_betas(
         rad = np.concatenate([up(rt * sig_x * (1 + 1e-12)), up(rt * sig_u * (1 + 1e-12))])
         for a in range(0, N, step):
             b = min(a + step, N)
-            wlo, whi, _, _ = fns.xu.enclose(ylo[a:b], yhi[a:b])
+            wlo, whi = fns.steady.box(ylo[a:b], yhi[a:b])
             res = fns.hess.evaluate_flat_detailed(down(wlo - rad), up(whi + rad))
             nb = b - a
             hlo = np.where(res.domain, -INF, res.lo).reshape(nb, n, n, n)
@@ -311,7 +312,7 @@ class _Acc:
 
 
 def ybox_search(
-    fns: TerminalFunctions,
+    fns: TerminalIngredients,
     poly: Polytope,
     s: float,
     kappa2: float,
@@ -330,8 +331,8 @@ def ybox_search(
 
     Parameters
     ----------
-    fns : TerminalFunctions
-        The ingredients.
+    fns : TerminalFunctions or ImplicitMatrices
+        The ingredients (closed form or Krawczyk enclosures of the steady states).
     poly : Polytope
         ``Y_t`` (boxes outside it are dropped).
     s : float
@@ -356,7 +357,7 @@ def ybox_search(
     scale = np.maximum(V.max(axis=0) - V.min(axis=0), 1e-300)
 
     def evaluate(lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray]:
-        mat = fns.matrices(lo, hi)
+        mat = fns.lambda_mu(lo, hi)
         beta = box_betas(fns, lo, hi, s)
         return invariance_bound(mat.lam, beta), decrease_bound(mat.lam, mat.mu, beta)
 

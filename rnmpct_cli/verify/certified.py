@@ -22,14 +22,13 @@ from ..certify import (
     certified_abs_sup,
     certified_level,
     certified_steady_state_lipschitz,
-    certify_admissibility,
     certify_design,
     certify_linear,
     certify_steady_state_jacobian,
 )
-from ..certify.implicit import terminal_matrices
+from ..certify.implicit import ImplicitSteadyState, terminal_matrices
 from ..design.lipschitz import domain_box, entry_table, jacobian_blocks
-from ..design.types import Design, terminal_inflation
+from ..design.types import Design
 from ..model.plant import Plant
 from .assumptions import lipschitz_slack, offset_vs_terminal_b1
 from .evidence import Check, Evidence, index_text, not_certified
@@ -54,15 +53,9 @@ NEEDS_CLOSED_FORM = (
 
 
 #: without a closed form: the checks certified from Krawczyk enclosures of the steady
-#: states (:func:`room_certified_implicit`, :func:`ass3_steady_state_certified`)
-IMPLICIT_CONDITIONS = (
-    "ass3.steady_state_jacobian",
-    "lmi.contraction",
-    "lmi.lyapunov_decrease",
-    "ass9.setpoints_admissible",
-    "ass7.2_omega_in_Z",
-    "ass7.3_xf_in_Z",
-)
+#: states (the same functions as with one; :class:`~rnmpct_cli.certify.ImplicitSteadyState`
+#: shared by all, so each y-box is solved once); every check of :data:`NEEDS_CLOSED_FORM`
+IMPLICIT_CONDITIONS = NEEDS_CLOSED_FORM
 
 #: the conditions certified by the directional branch and bound, whose box budget is
 #: ``max_boxes`` of :func:`certified_checks`
@@ -141,7 +134,9 @@ def ass1_lipschitz_certified(design: Design, plant: Plant, old: Check) -> Check:
     )
 
 
-def ass3_steady_state_certified(design: Design, plant: Plant, old: Check) -> Check:
+def ass3_steady_state_certified(
+    design: Design, plant: Plant, old: Check, steady: ImplicitSteadyState | None = None
+) -> Check:
     """Assumption 3: the steady-state Jacobian is regular on all of Y_t.
 
     :func:`rnmpct_cli.certify.certify_steady_state_jacobian`: ``‖I − R J‖ < 1`` over y-boxes
@@ -156,13 +151,15 @@ def ass3_steady_state_certified(design: Design, plant: Plant, old: Check) -> Che
         states of each y-box by the Krawczyk operator.
     old : Check
         The sampled ``ass3.steady_state_jacobian``, kept when certification fails.
+    steady : ImplicitSteadyState, optional
+        Without a closed form: the shared Krawczyk enclosures.
 
     Returns
     -------
     Check
         Certified when every y-box is settled, else ``old`` flagged not certified.
     """
-    jc = certify_steady_state_jacobian(design, plant)
+    jc = certify_steady_state_jacobian(design, plant, steady=steady)
     if jc is not None and jc.certified:
         return _certified(
             old,
@@ -177,39 +174,55 @@ def ass3_steady_state_certified(design: Design, plant: Plant, old: Check) -> Che
     )
 
 
-def ass10_offset_certified(design: Design, plant: Plant, old: Check) -> Check:
+def ass10_offset_certified(
+    design: Design, plant: Plant, old: Check, steady: ImplicitSteadyState | None = None
+) -> Check:
     """Assumption 10: ``b1`` (:func:`~rnmpct_cli.verify.assumptions.offset_vs_terminal_b1`,
-    rounded outward) with a certified ``L_g ≥ sup_{Y_t} ‖∂g_x/∂y‖₂``.
+    rounded outward) with a certified ``L_g ≥ sup_{Y_t} ‖∂g_x/∂y‖₂``
+    (:func:`rnmpct_cli.certify.certified_steady_state_lipschitz`).
 
     Parameters
     ----------
     design : Design
-        Gives T, P and the bounding box of Y_t.
+        Gives T, P and Y_t.
     plant : Plant
-        Its closed-form ``g_x`` is differentiated.
+        Its closed-form ``g_x`` is differentiated over the bounding box of Y_t; without
+        one, ``∂x_s/∂y`` is enclosed over y-boxes covering Y_t from the Krawczyk
+        enclosures.
     old : Check
         The sampled ``ass10.offset_vs_terminal``.
+    steady : ImplicitSteadyState, optional
+        Without a closed form: the shared Krawczyk enclosures.
 
     Returns
     -------
     Check
         Certified with a finite ``L_g``, else ``old`` flagged not certified.
     """
-    L_g = certified_steady_state_lipschitz(design, plant)
+    L_g = certified_steady_state_lipschitz(design, plant, steady=steady)
     if L_g is None or not np.isfinite(L_g):
         return not_certified(old, "no finite certified bound of L_g")
     b1 = offset_vs_terminal_b1(design.spec.T, design.gain.P, L_g, outward=True)
+    over = (
+        "the bounding box of Y_t"
+        if plant.closed_form is not None
+        else "y-boxes covering Y_t, dx_s/dy = -J^-1 dG/dy over the Krawczyk enclosures"
+    )
     return _certified(
         old,
         b1,
-        "certified: L_g >= ||[sup |dg_x/dy|]||_2 by interval branch and bound over "
-        "the bounding box of Y_t",
+        f"certified: L_g >= ||[sup |dg_x/dy|]||_2 by interval branch and bound over {over}",
         f"lambda_min(T)/(4 lambda_max(P) L_g^2), L_g <= {num(L_g)}; sampled: {num(old.margin)}",
         passed=bool(b1 > 0),  # Assumption 10 asks b1 > 0
     )
 
 
-def lmi_certified(design: Design, plant: Plant, old: tuple[Check, Check]) -> list[Check]:
+def lmi_certified(
+    design: Design,
+    plant: Plant,
+    old: tuple[Check, Check],
+    steady: ImplicitSteadyState | None = None,
+) -> list[Check]:
     """The linearised LMIs of Algorithm ``alg:terminal_ingredients`` over all of Y_t.
 
     :func:`rnmpct_cli.certify.certify_linear` gives ``λ̄ ≥ max_{Y_t} ‖P^{1/2} A_K P^{-1/2}‖²``
@@ -225,6 +238,8 @@ def lmi_certified(design: Design, plant: Plant, old: tuple[Check, Check]) -> lis
         enclosures of the steady states).
     old : (Check, Check)
         The sampled ``lmi.contraction`` and ``lmi.lyapunov_decrease``.
+    steady : ImplicitSteadyState, optional
+        Without a closed form: the shared Krawczyk enclosures.
 
     Returns
     -------
@@ -232,7 +247,7 @@ def lmi_certified(design: Design, plant: Plant, old: tuple[Check, Check]) -> lis
         The two replacements, in the order of ``old``.
     """
     spec, g = design.spec, design.gain
-    fns = terminal_matrices(plant, g.K, g.P, spec.Q + g.K.T @ spec.R @ g.K)
+    fns = terminal_matrices(plant, g.K, g.P, spec.Q + g.K.T @ spec.R @ g.K, steady)
     if fns is None:
         return [not_certified(c, "no closed-form steady state and p != m") for c in old]
     lin = certify_linear(design, plant, functions=fns)
@@ -265,6 +280,7 @@ def terminal_certified(
     old: list[Check],
     max_boxes: int,
     progress: Callable[[str], None],
+    steady: ImplicitSteadyState | None = None,
 ) -> list[Check]:
     """Assumptions 9.1, 7.2, 7.3, 7.5 and eq. (rnmpct_lyap_ineq) at the design's ρ.
 
@@ -279,13 +295,16 @@ def terminal_certified(
     design : Design
         Certified at its terminal level ρ.
     plant : Plant
-        Its closed-form steady state gives the centres of Ω and X_f.
+        Its closed-form steady state gives the centres of Ω and X_f; without one, their
+        Krawczyk enclosures over y-boxes.
     old : list of Check
         The sampled checks named in :data:`TERMINAL_CONDITIONS`, in its order.
     max_boxes : int
         Box budget of each directional branch and bound (at ρ and in the level search).
     progress : callable
         Receives a short message before each step.
+    steady : ImplicitSteadyState, optional
+        Without a closed form: the shared Krawczyk enclosures.
 
     Returns
     -------
@@ -293,13 +312,13 @@ def terminal_certified(
         The replacements, in the order of ``old``.
     """
     progress(f"certifying Y_t and the terminal conditions at rho = {num(design.level.rho)}")
-    cert = certify_design(design, plant, max_boxes=max_boxes, search_level=False)
+    cert = certify_design(design, plant, max_boxes=max_boxes, search_level=False, steady=steady)
     conds = {c.name: c for c in cert.conditions}
     spent = any(r.budget_note for r in cert.directional)
     rho_note = ""
     if not cert.all_certified:
         progress("searching the largest certified rho")
-        rho_c = certified_level(design, plant, max_boxes=max_boxes)
+        rho_c = certified_level(design, plant, max_boxes=max_boxes, steady=steady)
         rho_note = f"; largest certified rho = {num(rho_c)} (design rho {num(design.level.rho)})"
     out = []
     for c in old:
@@ -310,48 +329,6 @@ def terminal_certified(
         else:
             advice = ": raise --max-boxes" if spent and cd.name in DIRECTIONAL_CONDITIONS else ""
             out.append(not_certified(c, f"{cd.method}: {cd.detail}{advice}{rho_note}"))
-    return out
-
-
-def room_certified_implicit(design: Design, plant: Plant, old: list[Check]) -> list[Check]:
-    """Assumptions 9.1, 7.2 and 7.3 without a closed-form steady state.
-
-    :func:`rnmpct_cli.certify.certify_admissibility` encloses the steady states of every
-    y-box of a partition of Y_t by the Krawczyk operator and bounds the margins of eq.
-    (rnmpct_feasible_setpoints) and the room ``s_Ω ≥ √ρ + c``, ``s_f ≥ √ρ`` over those
-    enclosures.
-
-    Parameters
-    ----------
-    design : Design
-        Certified at its terminal level ρ.
-    plant : Plant
-        Its steady-state equations (no closed form).
-    old : list of Check
-        The sampled ``ass9.setpoints_admissible``, ``ass7.2_omega_in_Z`` and
-        ``ass7.3_xf_in_Z``, in this order.
-
-    Returns
-    -------
-    list of Check
-        The replacements, in the order of ``old``; a margin below zero or a search that
-        did not enclose every box is not certified, with the certified bound named.
-    """
-    adm = certify_admissibility(design, plant)
-    if adm is None:
-        return [not_certified(c, "the steady-state system is not square (p != m)") for c in old]
-    m72, m73 = adm.room_margins(float(design.level.rho), terminal_inflation(design))
-    margins = (adm.margin_lower, m72, m73)
-    sampled = (adm.margin_sampled, None, None)
-    out = []
-    for c, m, smp in zip(old, margins, sampled, strict=True):
-        detail = f"{adm.n_boxes} boxes; sampled margin {c.margin:.4g}"
-        if smp is not None:
-            detail += f", sampled minimum {smp:.4g}"
-        if m >= 0.0 and np.isfinite(m):
-            out.append(_certified(c, m, f"certified: {adm.method}", detail))
-        else:
-            out.append(not_certified(c, f"certified lower bound {m:.4g} < 0 ({detail})"))
     return out
 
 
@@ -400,33 +377,27 @@ def certified_checks(
             design, plant, by_name["ass1.lipschitz_upper_bound"]
         )
     }
-    if plant.closed_form is None:
+    # without a closed form: one set of Krawczyk enclosures for every certificate below
+    steady = None
+    if plant.closed_form is None and plant.p == plant.m:
+        steady = ImplicitSteadyState(plant)
+        say("enclosing the steady states of y-boxes of Y_t (Krawczyk; no closed form)")
+    if plant.closed_form is None and steady is None:
         why = NO_CLOSED_FORM.removeprefix("not certified: ")
-        say("certifying Ass. 3, 9, 7.2, 7.3 over Y_t (Krawczyk enclosures of the steady states)")
-        name3 = "ass3.steady_state_jacobian"
-        new[name3] = ass3_steady_state_certified(design, plant, by_name[name3])
-        say("certifying the linearised LMIs over Y_t")
-        lmis = (by_name["lmi.contraction"], by_name["lmi.lyapunov_decrease"])
-        new |= {c.name: c for c in lmi_certified(design, plant, lmis)}
-        room = [by_name[n] for n in IMPLICIT_CONDITIONS[3:]]
-        new |= {c.name: c for c in room_certified_implicit(design, plant, room)}
-        rest = [n for n in NEEDS_CLOSED_FORM if n not in IMPLICIT_CONDITIONS]
         new |= {
-            n: not_certified(
-                by_name[n], f"{why} (this certificate encloses its terms as functions of y)"
-            )
-            for n in rest
+            n: not_certified(by_name[n], f"{why} and the steady-state system is not square")
+            for n in NEEDS_CLOSED_FORM
         }
-    else:
-        say("certifying Ass. 3 (steady-state Jacobian) over Y_t")
-        for name, fn in (
-            ("ass3.steady_state_jacobian", ass3_steady_state_certified),
-            ("ass10.offset_vs_terminal", ass10_offset_certified),
-        ):
-            new[name] = fn(design, plant, by_name[name])
-        say("certifying the linearised LMIs over Y_t")
-        lmis = (by_name["lmi.contraction"], by_name["lmi.lyapunov_decrease"])
-        new |= {c.name: c for c in lmi_certified(design, plant, lmis)}
-        terminal = [by_name[n] for n in TERMINAL_CONDITIONS]
-        new |= {c.name: c for c in terminal_certified(design, plant, terminal, max_boxes, say)}
+        return [new.get(c.name, c) for c in checks]
+    say("certifying Ass. 3 (steady-state Jacobian) over Y_t")
+    for name, fn in (
+        ("ass3.steady_state_jacobian", ass3_steady_state_certified),
+        ("ass10.offset_vs_terminal", ass10_offset_certified),
+    ):
+        new[name] = fn(design, plant, by_name[name], steady)
+    say("certifying the linearised LMIs over Y_t")
+    lmis = (by_name["lmi.contraction"], by_name["lmi.lyapunov_decrease"])
+    new |= {c.name: c for c in lmi_certified(design, plant, lmis, steady)}
+    terminal = [by_name[n] for n in TERMINAL_CONDITIONS]
+    new |= {c.name: c for c in terminal_certified(design, plant, terminal, max_boxes, say, steady)}
     return [new.get(c.name, c) for c in checks]

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-import numpy as np
+import pytest
 
 from rnmpct_cli.certify import (
     NO_CLOSED_FORM,
-    certified_level,
     certify_admissibility,
     certify_design,
+    certify_linear,
 )
 
 pytest_plugins = ["certify_fixtures"]
@@ -26,18 +26,24 @@ def test_too_large_level_is_not_certified(ref):
     assert cert.directional == ()  # no refinement attempted without room
 
 
-def test_no_closed_form_is_reported_not_guessed(ref):
+def test_without_a_closed_form_the_krawczyk_enclosures_are_certified(ref):
+    """The closed form hidden: the same certificate over the Krawczyk enclosures of the
+    steady states (never NO_CLOSED_FORM for a square system): Y_t admissible, λ̄, μ within
+    2e-3 of the closed form's (:func:`certify_linear`); a too-large ρ is not certified."""
     design, plant = ref
     bare = replace(plant, closed_form=None)
-    cert = certify_design(design, bare)
-    assert cert.status == NO_CLOSED_FORM
-    assert not cert.all_certified and cert.rho_certified == 0.0
-    assert all(not c.certified and c.detail == NO_CLOSED_FORM for c in cert.conditions)
-    assert np.isnan(cert.lambda_bar)
-    # Y_t and the room need no closed form: the Krawczyk enclosures of the steady states
+    rho = float(design.level.rho)
+    big = certify_design(design, bare, rho=10 * rho, search_level=False)
+    lin = certify_linear(design, plant)
+    assert big.status != NO_CLOSED_FORM and "Krawczyk" in big.admissibility.method
+    assert big.lambda_bar == pytest.approx(lin.lambda_bar, abs=2e-3)
+    assert big.mu == pytest.approx(lin.mu, abs=2e-3)
+    assert big.lambda_bar >= big.lambda_sampled and big.mu <= big.mu_sampled
+    assert big.certified_admissible  # Y_t itself stays admissible
+    assert not big.all_certified and not big.certified_invariance
+    assert big.room_omega_margin < 0 and big.directional == ()
     adm = certify_admissibility(design, bare, n_samples=500)
     assert adm is not None and "Krawczyk" in adm.method and adm.admissible
-    assert certified_level(design, bare) == 0.0
 
 
 def test_a_P_that_fails_the_decrease_is_refuted_not_certified(ref):

@@ -6,17 +6,22 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 
 from rnmpct_cli.certify.admissibility import certify_admissibility
-from rnmpct_cli.certify.implicit import ImplicitSteadyState
+from rnmpct_cli.certify.implicit import ImplicitSteadyState, terminal_matrices
 from rnmpct_cli.certify.linear import certify_linear
-from rnmpct_cli.certify.steady_state import certify_steady_state_jacobian
+from rnmpct_cli.certify.steady_state import (
+    certified_steady_state_lipschitz,
+    certify_steady_state_jacobian,
+    implicit_lipschitz_table,
+)
 from rnmpct_cli.design.types import terminal_inflation
 from rnmpct_cli.model.plant import build_plant, steady_state
 from rnmpct_cli.model.spec import load_spec
-from rnmpct_cli.verify.certified import certified_checks
+from rnmpct_cli.verify.certified import NEEDS_CLOSED_FORM, certified_checks
 from rnmpct_cli.verify.checks import sampled_checks
 from rnmpct_cli.verify.evidence import Evidence
 
@@ -100,37 +105,121 @@ def test_enclosures_hold_the_closed_form_and_shrink_with_the_box(
 def test_certificates_without_a_closed_form_match_those_with_one(
     reference, plant, implicit_four_tank
 ) -> None:
-    """verify without a closed form: Ass. 3, 9, 7.2, 7.3 and the linearised LMIs certified
-    from the Krawczyk enclosures, with the closed form's margins; the rest named not
-    certified."""
+    """The certificates over one shared set of Krawczyk enclosures (no closed form): Ass. 3,
+    9, 7.2, 7.3, the linearised LMIs and L_g, with the closed form's margins."""
+    steady = ImplicitSteadyState(implicit_four_tank)
+    adm = certify_admissibility(reference, implicit_four_tank, n_samples=2000, steady=steady)
+    closed = certify_admissibility(reference, plant, n_samples=2000)
+    assert adm is not None and "Krawczyk" in adm.method
+    rho, c = reference.level.rho, terminal_inflation(reference)
+    # the room margins are differences s − √ρ(Ω): compared on the scale of s
+    for got, ref, scale in (
+        (adm.margin_lower, closed.margin_lower, closed.margin_lower),
+        (adm.room_margins(rho, c)[0], closed.room_margins(rho, c)[0], closed.s_omega_lower),
+        (adm.room_margins(rho, c)[1], closed.room_margins(rho, c)[1], closed.s_xf_lower),
+    ):
+        assert got >= 0 and abs(got - ref) <= 2e-3 * scale, (got, ref)
+    assert adm.margin_lower <= closed.margin_sampled  # a lower bound
+    jac = certify_steady_state_jacobian(reference, implicit_four_tank, steady=steady)
+    assert jac.certified and "Krawczyk" in jac.method and 0 < jac.margin <= 1
+    # the linearised LMIs over the enclosures: the closed form's lambda_bar and mu to 2e-3
+    g = reference.gain
+    fns = terminal_matrices(implicit_four_tank, g.K, g.P, reference.spec.Q, steady)
+    lin_i = certify_linear(reference, implicit_four_tank, functions=fns)
+    lin = certify_linear(reference, plant)
+    assert lin_i.lambda_bar == pytest.approx(lin.lambda_bar, abs=2e-3)
+    assert lin_i.mu == pytest.approx(lin.mu, abs=2e-3)
+    assert lin_i.lambda_bar >= lin.lambda_sampled and lin_i.mu <= lin.mu_sampled
+    # L_g from the Krawczyk derivatives over Y_t, against the closed form's over the
+    # bounding box of Y_t (which reaches lower levels: the larger) and the sampled maximum
+    L_i = certified_steady_state_lipschitz(reference, implicit_four_tank, steady=steady)
+    L_c = certified_steady_state_lipschitz(reference, plant)
+    table = implicit_lipschitz_table(reference, implicit_four_tank, steady=steady)
+    assert np.linalg.norm(table.sampled, 2) <= L_i <= L_c * (1 + 1e-9)
+    assert L_i <= 1.05 * np.linalg.norm(table.sampled, 2)
+
+
+@pytest.mark.slow
+def test_four_tank_without_its_closed_form_certifies_every_terminal_check(
+    reference, plant, implicit_four_tank
+) -> None:
+    """verify without a closed form certifies every check that needs steady states, Ass.
+    7.5 and the decrease among them (the directional branch and bound over the chain-rule
+    forms of the Krawczyk enclosures), at the design's ρ."""
     checks = certified_checks(
         reference, implicit_four_tank, sampled_checks(reference, implicit_four_tank)
     )
     by = {c.name: c for c in checks}
-    closed = certify_admissibility(reference, plant, n_samples=2000)
-    m72, m73 = closed.room_margins(reference.level.rho, terminal_inflation(reference))
-    # the room margins are differences s − √ρ(Ω): compared on the scale of s
-    for name, ref, scale in (
-        ("ass9.setpoints_admissible", closed.margin_lower, closed.margin_lower),
-        ("ass7.2_omega_in_Z", m72, closed.s_omega_lower),
-        ("ass7.3_xf_in_Z", m73, closed.s_xf_lower),
-    ):
-        c = by[name]
-        assert c.evidence is Evidence.CERTIFIED, c
-        assert abs(c.margin - ref) <= 2e-3 * scale, (name, c.margin, ref)
-    # a lower bound: never above the sampled minimum
-    assert by["ass9.setpoints_admissible"].margin <= closed.margin_sampled
-    jac = by["ass3.steady_state_jacobian"]
-    assert jac.evidence is Evidence.CERTIFIED and "Krawczyk" in jac.method
-    ref = certify_steady_state_jacobian(reference, plant)
-    assert 0 < jac.margin <= 1 and ref.certified
-    # the linearised LMIs over the enclosures: the closed form's lambda_bar and mu to 2e-3
-    lin = certify_linear(reference, plant)
-    c = by["lmi.contraction"]
-    assert c.evidence is Evidence.CERTIFIED
-    assert c.margin == pytest.approx(reference.gain.zeta - lin.lambda_bar, abs=2e-3)
-    assert c.margin <= reference.gain.zeta - lin.lambda_sampled
-    assert by["lmi.lyapunov_decrease"].evidence is Evidence.CERTIFIED
-    for name in ("ass7.5_invariance", "ass7.lyapunov_decrease", "ass10.offset_vs_terminal"):
-        assert by[name].evidence is not Evidence.CERTIFIED
-        assert "no closed-form steady state" in by[name].not_certified
+    for name in NEEDS_CLOSED_FORM:
+        assert by[name].evidence is Evidence.CERTIFIED and by[name].passed, by[name]
+    for name in ("ass7.5_invariance", "ass7.lyapunov_decrease"):
+        # as tight as with the closed form (margins 6.8e-7 and 8.7e-8 there)
+        assert 0 <= by[name].margin < 1e-4
+        assert "directional" in by[name].method
+
+
+def test_derivatives_enclose_the_cubics_and_the_closed_forms(
+    cubic, reference, plant, implicit_four_tank
+) -> None:
+    """dz/dy and |d²z/dy²| over y-boxes against independent values: on the cubic
+    (x³ − 3x = y) dx/dy = 1/(3x² − 3), d²x/dy² = −6x/(3x² − 3)³ and dz/dy = du/dy = 1;
+    on the four-tank the derivatives of its closed form (CasADi on the spec's formula)."""
+    _, imp = cubic
+    ylo, yhi = np.array([[0.40]]), np.array([[0.50]])
+    lo, hi = imp.derivative(ylo, yhi)
+    d2 = imp.second_derivative(ylo, yhi)
+    for y in np.linspace(0.40, 0.50, 11):
+        x = _roots(y)[-1]
+        d = 1.0 / (3 * x * x - 3)
+        assert lo[0, 0, 0] <= d <= hi[0, 0, 0]
+        assert abs(-6 * x * d**3) <= d2[0, 0, 0, 0]
+    assert (lo[0, 1:, 0] <= 1.0).all() and (hi[0, 1:, 0] >= 1.0).all()
+    assert hi[0, 0, 0] - lo[0, 0, 0] < 0.05 * abs(d)  # tight: a first-order width
+    assert (d2[0, 1:] < 1e-6).all()  # z and u are affine in y
+    # the four-tank: boxes of Y_t against the closed form's Jacobian and Hessian
+    y = ca.SX.sym("y", 2)
+    xs, us = plant.closed_form(y)
+    z = ca.vertcat(xs, us)
+    jac = ca.jacobian(z, y)
+    hes = ca.vertcat(*[ca.vec(ca.hessian(z[i], y)[0]) for i in range(6)])
+    fj, fh = ca.Function("j", [y], [jac]), ca.Function("h", [y], [hes])
+    four = ImplicitSteadyState(implicit_four_tank)
+    rng = np.random.default_rng(2)
+    V = reference.setpoints.polytope.vertices
+    c = rng.uniform(V.min(0), V.max(0), (10, 2))
+    r = 1e-3 * (V.max(0) - V.min(0))
+    lo, hi = four.derivative(c - r, c + r)
+    d2 = four.second_derivative(c - r, c + r)
+    assert np.isfinite(lo).all() and np.isfinite(d2).all()
+    for b in range(len(c)):
+        for t in rng.uniform(-1, 1, (5, 2)):
+            J = np.asarray(fj(c[b] + t * r))
+            H = np.abs(np.asarray(fh(c[b] + t * r)).reshape(6, 2, 2))
+            assert ((lo[b] <= J) & (J <= hi[b])).all()
+            assert (H <= d2[b] * (1 + 1e-12)).all()
+        J = np.asarray(fj(c[b]))
+        assert (hi[b] - lo[b] <= 0.02 * np.abs(J).max()).all()
+
+
+def test_each_y_box_is_solved_once(implicit_four_tank, reference) -> None:
+    """The searches that share an enclosure solve Newton and the Krawczyk test once per
+    box: a second request of the same boxes (in another order, with new ones) computes
+    only the new ones, and gives the same enclosures."""
+    imp = ImplicitSteadyState(implicit_four_tank)
+    solved: list[int] = []
+    inner = imp._enclose
+
+    def counting(ylo, yhi, centre):
+        solved.append(len(ylo))
+        return inner(ylo, yhi, centre)
+
+    imp._enclose = counting
+    V = reference.setpoints.polytope.vertices
+    c = np.random.default_rng(3).uniform(V.min(0), V.max(0), (6, 2))
+    first = imp.enclose(c - 1e-3, c + 1e-3)
+    again = imp.enclose(
+        np.vstack([c[::-1], c[:2] + 0.01]) - 1e-3, np.vstack([c[::-1], c[:2] + 0.01]) + 1e-3
+    )
+    assert solved == [6, 2]
+    np.testing.assert_array_equal(again.zlo[:6], first.zlo[::-1])
+    np.testing.assert_array_equal(again.zhi[:6], first.zhi[::-1])

@@ -33,18 +33,23 @@ def test_certified_lipschitz_check_catches_a_table_below_an_attained_value(pendu
     assert "not an upper bound" in c.detail
 
 
-def test_without_closed_form_the_sampled_checks_are_flagged_not_certified(pendulum) -> None:
+def test_without_closed_form_the_checks_are_certified_from_krawczyk_enclosures(
+    pendulum, certified
+) -> None:
+    """The pendulum with its closed form hidden: every check that needs steady states is
+    certified from the Krawczyk enclosures (Ass. 7.5 by the directional branch and bound
+    over their chain-rule forms), as with the closed form."""
     _, plant, design, _ = pendulum
     checks = _certified(design, replace(plant, closed_form=None))
-    open_ = {n for n, c in checks.items() if "NOT CERTIFIED" in c.detail}
-    # every sampled check but the Lipschitz tables and those certified from Krawczyk
-    # enclosures of the steady states needs the closed form to be certified
-    sampled = {c.name for c in verify_design(design, plant) if c.evidence is Evidence.SAMPLED}
-    assert open_ == sampled - {"ass1.lipschitz_upper_bound", *IMPLICIT_CONDITIONS}
-    assert open_ == set(NEEDS_CLOSED_FORM) - set(IMPLICIT_CONDITIONS)
-    assert all(checks[n].evidence is Evidence.CERTIFIED for n in IMPLICIT_CONDITIONS)
-    assert all(checks[n].evidence is Evidence.SAMPLED and checks[n].passed for n in open_)
-    assert all(checks[n].not_certified for n in open_)  # the reason, for the CLI's warning
+    assert set(IMPLICIT_CONDITIONS) == set(NEEDS_CLOSED_FORM)
+    for n in NEEDS_CLOSED_FORM:
+        c, ref = checks[n], certified[n]
+        assert ref.evidence is Evidence.CERTIFIED, n
+        assert c.evidence is Evidence.CERTIFIED and c.passed and c.margin >= 0, (n, c)
+    assert "directional" in checks["ass7.5_invariance"].method
+    # L_g over Y_t from the Krawczyk derivatives against the closed form's over its box
+    b1, ref = checks["ass10.offset_vs_terminal"].margin, certified["ass10.offset_vs_terminal"]
+    assert ref.evidence is Evidence.CERTIFIED and b1 == pytest.approx(ref.margin, rel=0.05)
     # the Lipschitz tables need no closed form
     assert checks["ass1.lipschitz_upper_bound"].evidence is Evidence.CERTIFIED
 
