@@ -57,7 +57,6 @@ from .rounding import (
     UNIT_ROUNDOFF,
     BoolArray,
     FloatArray,
-    IntArray,
     cmatmul,
     down,
     imatvec,
@@ -69,8 +68,10 @@ INFLATION_STEPS = 12
 #: contraction steps ``Z ← K(Z) ∩ Z`` after a success (each keeps the zero)
 REFINE_STEPS = 3
 #: y-boxes whose enclosures one :class:`ImplicitSteadyState` keeps (the searches that share
-#: it bound the same boxes; beyond this many, new boxes are computed but not kept)
-CACHE_BOXES = 500_000
+#: it bound the same boxes; beyond this many, new boxes are computed but not kept): about
+#: ``8 (4 k + k² + 2)`` bytes of enclosures and 100 bytes of index per box (k = n + m),
+#: 90 MB at k = 6
+CACHE_BOXES = 200_000
 #: refinement steps of the entrywise bound of ``|dz/dy|`` (:meth:`ImplicitSteadyState.derivative`)
 DERIVATIVE_STEPS = 4
 
@@ -103,20 +104,6 @@ class SteadyStateBoxes:
     centre: FloatArray
     contraction: FloatArray
     preconditioner: FloatArray
-
-    def take(self, rows: IntArray) -> SteadyStateBoxes:
-        """The enclosures of some of the boxes.
-
-        Parameters
-        ----------
-        rows : numpy.ndarray
-            Shape (K,): indices of the boxes.
-
-        Returns
-        -------
-        SteadyStateBoxes
-        """
-        return SteadyStateBoxes(*(getattr(self, f.name)[rows] for f in dataclasses.fields(self)))
 
 
 class ImplicitSteadyState:
@@ -156,7 +143,9 @@ class ImplicitSteadyState:
         self._Gzz = IntervalEvaluator(
             ca.Function("ss_Gzz", [z, y], [ca.densify(ca.vertcat(*[ca.vec(h) for h in hz]))])
         )
-        self._cache: dict[bytes, SteadyStateBoxes] = {}
+        # the kept enclosures: batches as computed, and box key -> (batch, row)
+        self._batches: list[SteadyStateBoxes] = []
+        self._index: dict[bytes, tuple[int, int]] = {}
         self._J = MeanValue(ca.densify(J), z)  # natural ∩ mean-value: converges as Z shrinks
         self._eqs = eqs
         self.scale = np.concatenate(
@@ -252,27 +241,43 @@ class ImplicitSteadyState:
         yhi = np.atleast_2d(np.asarray(yhi, dtype=float))
         if centre is not None:
             return self._enclose(ylo, yhi, centre)
+        if ylo.shape[0] == 0:
+            k, z = self.nz, np.zeros((0, self.nz))
+            return SteadyStateBoxes(
+                z, z.copy(), np.zeros(0, bool), z.copy(), np.zeros(0), np.zeros((0, k, k))
+            )
         keys = [a.tobytes() + b.tobytes() for a, b in zip(ylo, yhi, strict=True)]
         first: dict[bytes, int] = {}
         for i, key in enumerate(keys):
-            if key not in self._cache:
+            if key not in self._index:
                 first.setdefault(key, i)
+        fresh: dict[bytes, int] = {}
+        batches = self._batches
         if first:
             rows = np.fromiter(first.values(), dtype=np.intp, count=len(first))
             new = self._enclose(ylo[rows], yhi[rows], None)
-            fresh = {key: new.take(np.array([j])) for j, key in enumerate(first)}
-            room = max(CACHE_BOXES - len(self._cache), 0)
-            for key in list(fresh)[:room]:
-                self._cache[key] = fresh[key]
-        else:
-            fresh = {}
-        parts = [fresh[key] if key in fresh else self._cache[key] for key in keys]
-        return SteadyStateBoxes(
-            *(
-                np.concatenate([getattr(pt, f.name) for pt in parts])
-                for f in dataclasses.fields(SteadyStateBoxes)
-            )
-        )
+            fresh = dict(zip(first, range(len(first)), strict=True))
+            room = max(CACHE_BOXES - len(self._index), 0)
+            batches = [*self._batches, new]
+            if room:  # keep the batch (at most one batch beyond the bound)
+                self._batches.append(new)
+                for key in list(fresh)[:room]:
+                    self._index[key] = (len(batches) - 1, fresh[key])
+        last = len(batches) - 1
+        where = [(last, fresh[key]) if key in fresh else self._index[key] for key in keys]
+        b_of = np.fromiter((w[0] for w in where), dtype=np.intp, count=len(where))
+        r_of = np.fromiter((w[1] for w in where), dtype=np.intp, count=len(where))
+        names = [f.name for f in dataclasses.fields(SteadyStateBoxes)]
+        cols: dict[str, FloatArray] = {}
+        for b in np.unique(b_of):
+            sel = np.flatnonzero(b_of == b)
+            part = batches[int(b)]
+            for name in names:
+                arr = getattr(part, name)
+                if name not in cols:
+                    cols[name] = np.empty((len(keys), *arr.shape[1:]), dtype=arr.dtype)
+                cols[name][sel] = arr[r_of[sel]]
+        return SteadyStateBoxes(*(cols[name] for name in names))
 
     def box(self, ylo: FloatArray, yhi: FloatArray) -> tuple[FloatArray, FloatArray]:
         """The seam of the terminal certificates: enclosures of ``[x_s; u_s](Y_b)``,

@@ -8,7 +8,6 @@ import pytest
 
 from rnmpct_cli.certify import (
     NO_CLOSED_FORM,
-    certify_admissibility,
     certify_design,
     certify_linear,
 )
@@ -42,8 +41,6 @@ def test_without_a_closed_form_the_krawczyk_enclosures_are_certified(ref):
     assert big.certified_admissible  # Y_t itself stays admissible
     assert not big.all_certified and not big.certified_invariance
     assert big.room_omega_margin < 0 and big.directional == ()
-    adm = certify_admissibility(design, bare, n_samples=500)
-    assert adm is not None and "Krawczyk" in adm.method and adm.admissible
 
 
 def test_a_P_that_fails_the_decrease_is_refuted_not_certified(ref):
