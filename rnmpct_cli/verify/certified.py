@@ -42,7 +42,8 @@ TERMINAL_CONDITIONS = {
     "ass7.lyapunov_decrease": "lyap_decrease",
 }
 
-#: the sampled checks whose certificate needs a closed-form steady state
+#: the sampled checks whose certificate needs the steady states over Y_t: a closed form, or
+#: (p = m) their Krawczyk enclosures; with neither they stay sampled, named not certified
 NEEDS_CLOSED_FORM = (
     "ass3.steady_state_jacobian",
     "ass10.offset_vs_terminal",
@@ -342,10 +343,12 @@ def certified_checks(
 ) -> list[Check]:
     """Replace the sampled checks of ``checks`` by certified ones where possible.
 
-    Runs :func:`ass1_lipschitz_certified`, then (with a closed-form steady state)
-    :func:`ass3_steady_state_certified`, :func:`ass10_offset_certified`,
-    :func:`lmi_certified` and :func:`terminal_certified`. Without a closed form the checks
-    of :data:`NEEDS_CLOSED_FORM` stay sampled and are flagged not certified.
+    Runs :func:`ass1_lipschitz_certified`, then :func:`ass3_steady_state_certified`,
+    :func:`ass10_offset_certified`, :func:`lmi_certified` and :func:`terminal_certified`:
+    over the closed-form steady state, or without one over the Krawczyk enclosures of the
+    steady states of y-boxes (one :class:`~rnmpct_cli.certify.ImplicitSteadyState` shared by
+    all, so each box is solved once). With neither (no closed form and ``p != m``) the
+    checks of :data:`NEEDS_CLOSED_FORM` stay sampled and are flagged not certified.
 
     Parameters
     ----------
