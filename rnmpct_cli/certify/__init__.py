@@ -60,7 +60,14 @@ from .steady_state import (
     steady_state_expressions,
 )
 from .terminal import MAX_BOXES, DirectionalCertificate, certify_terminal
-from .ybox import TerminalMethod, YBoxResult, box_betas, directional_affordable, ybox_search
+from .ybox import (
+    TerminalMethod,
+    YBoxResult,
+    box_betas,
+    directional_affordable,
+    ybox_bounds,
+    ybox_search,
+)
 
 __all__ = [
     "MAX_BOXES",
@@ -103,5 +110,6 @@ __all__ = [
     "remainder_bound",
     "remainder_eta",
     "steady_state_expressions",
+    "ybox_bounds",
     "ybox_search",
 ]

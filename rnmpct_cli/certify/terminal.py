@@ -171,7 +171,9 @@ DIRECTIONAL_MEMORY = 2 * 2**30
 _YBOX_METHOD = (
     "y-box interval matrices, ξ never split: ‖v‖ ≤ √λ̄_b + ½β_b, V_f(φ) − V_f(δ) + δᵀQδ ≤ "
     "−(μ_b − √λ̄_b β_b − ¼β_b²)‖δ‖²_P with λ̄_b, μ_b of [M](Y_b), [S](Y_b) (midpoint + "
-    "radius norm, Weyl) and ‖ê‖ ≤ ½β_b‖ξ‖² from interval Hessians; branch and bound in y only"
+    "radius norm, Weyl) and ‖ê‖ ≤ ½β_b‖ξ‖² from interval Hessians, or the sign-keeping "
+    "bound −ξᵀWξ + 2ξᵀMᵀê + ‖ê‖² ≤ −(γν² − 2νb − ¼β_b²)‖ξ‖² (W = S, κ²I − MᵀM) with "
+    "‖ZMᵀê‖ ≤ b‖ξ‖²; branch and bound in y only"
 )
 
 

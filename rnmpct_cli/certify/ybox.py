@@ -10,8 +10,9 @@ Notation of :mod:`.terminal`: ``δ = sGξ`` (``s = √ρ_Ω``, ``G = P^{-1/2}``,
   :meth:`~.functions.TerminalFunctions.matrices`;
 * ``‖ê(y, ξ)‖ ≤ ½ β_b ‖ξ‖²`` for ``‖ξ‖ ≤ 1`` (:func:`box_betas`): ``ê(y, 0) = 0`` and
   ``∇_ξ ê(y, 0) = 0``, so ``ê_i = ∫₀¹ (1 − t) ξᵀ A_i(tξ) ξ dt`` with
-  ``A_i = s P^{1/2}[G ∇²φ_j G]_j`` bounded entrywise in magnitude over the box hulls of
-  ``x_s(Y_b) + {‖δ‖_P ≤ t s}`` for the pieces of ``t ∈ [0, 1]``.
+  ``A_i = s P^{1/2}[G ∇²φ_j G]_j`` bounded as symmetric interval matrices over the box
+  hulls of ``x_s(Y_b) + {‖δ‖_P ≤ t s}`` for the pieces of ``t ∈ [0, 1]``
+  (:func:`form_bounds`).
 
 With ``r = ‖ξ‖ ≤ 1``:
 
@@ -22,16 +23,24 @@ With ``r = ‖ξ‖ ≤ 1``:
   ``V_f(φ) − V_f(δ) + δᵀQδ ≤ −m_b ‖δ‖²_P`` (:func:`decrease_bound`).
 
 Both are the analytic margins of :mod:`.remainder`, but local in y: λ̄_b, μ_b and β_b are
-those of the box, not the worst over Y_t. A branch and bound over y-boxes only bisects
-the boxes whose bounds fail; a box whose bounds fail at its centre point too (the limit
-of y-bisection) is left open at once (only a split of ξ, the directional certificate,
-could settle it). Every operation is outward rounded (:mod:`.rounding`).
+those of the box, not the worst over Y_t. They ignore that ``ê`` is nearly orthogonal to
+``Mξ`` where ``‖Mξ‖`` is largest; the sign-keeping bound (:func:`ybox_bounds`) does not:
+both conditions read ``−ξᵀWξ + 2ξᵀMᵀê + ‖ê‖² ≤ −m r²`` (``W = S`` for the decrease;
+``W = κ²I − MᵀM = κ²I − C + S`` for the invariance, then ``‖v‖² ≤ r²(κ² − m)``), and with a
+weight ``Z ≈ W_c^{-1/2}`` (:func:`weight_frames`), ``τ = ‖Z^{-1}ξ‖``, Cauchy–Schwarz in the
+W-metric ``|2ξᵀMᵀê| ≤ 2τ‖ZMᵀê‖`` bounds the cross term by ``b`` (:func:`box_remainders`,
+the contraction of the interval Hessians with ``[ZMᵀ]``) instead of ``‖M‖ ‖ê‖``
+(:func:`weighted_margin`). Each box takes the better bound for each condition. A branch
+and bound over y-boxes only bisects the boxes whose bounds fail; a box whose bounds fail at
+its centre point too (the limit of y-bisection) is left open at once (only a split of ξ,
+the directional certificate, could settle it). Every operation is outward rounded
+(:mod:`.rounding`).
 
 Cost per y-box: :data:`SEGMENTS` interval evaluations of the ``n³`` Hessian entries over an
-``(n+m)``-box, as many times ``n`` symmetric eigenvalue problems of size n, and the interval
-matrices of ``M``, ``S`` (``2n²`` entries, ``2^p`` corners): ``O(n⁴ + 2^p n³)`` flops and
-``O(n³)`` memory per box, in batches of at most :data:`BATCH_BYTES`; the search keeps
-``O(p)`` numbers per box (:func:`ybox_memory_bytes`).
+``(n+m)``-box, as many times ``3n`` symmetric eigenvalue problems of size n and two
+``O(n⁴)`` contractions, and the interval matrices of ``M``, ``S`` (``2n²`` entries, ``2^p``
+corners): ``O(n⁴ + 2^p n³)`` flops and ``O(n³)`` memory per box, in batches of at most
+:data:`BATCH_BYTES`; the search keeps ``O(p)`` numbers per box (:func:`ybox_memory_bytes`).
 """
 
 from __future__ import annotations
@@ -53,15 +62,21 @@ from .bnb import (
     branch_and_bound,
     outside_polytope,
 )
-from .directional import _beta, _xi_hessian_mag
-from .functions import TerminalFunctions
+from .functions import TerminalFunctions, YBoxData
 from .rounding import (
     INF,
+    LINALG_SAFETY,
     REL_SAFETY,
+    UNIT_ROUNDOFF,
     BoolArray,
     FloatArray,
     IntArray,
+    cmatmul,
     down,
+    lam_min_dn,
+    mid_rad,
+    norm2_up,
+    sum_up,
     up,
 )
 
@@ -86,7 +101,7 @@ DIRECTIONAL_MAX_VERTICES = 64
 YBOX_MAX_BOXES = 2048
 
 #: pieces of the segment [0, ξ] in the remainder bound (:func:`box_betas`)
-SEGMENTS = 4
+SEGMENTS = 8
 
 #: bytes of the work arrays of one batch of :func:`box_betas` at most
 BATCH_BYTES = 256 * 2**20
@@ -131,15 +146,300 @@ def ybox_memory_bytes(n: int, p: int, m: int, max_boxes: int = YBOX_MAX_BOXES) -
 
 
 def _bytes_per_box(n: int, m: int) -> int:
-    """Work bytes of one y-box in :func:`box_betas` (about 12 arrays of ``n³`` floats and
+    """Work bytes of one y-box in :func:`box_remainders` (about 32 arrays of ``n³`` floats and
     the interval evaluation of the Hessian over ``n + m`` inputs)."""
-    return 8 * (12 * n**3 + 4 * (n + m))
+    return 8 * (32 * n**3 + 4 * (n + m))
 
 
 def _batch_size(n: int, m: int) -> int:
     """Boxes per batch of :func:`box_betas` (so that a batch stays within
     :data:`BATCH_BYTES`)."""
     return max(1, min(4096, BATCH_BYTES // _bytes_per_box(n, m)))
+
+
+def _g_hessians(
+    fns: TerminalFunctions, hlo: FloatArray, hhi: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Midpoints and radii (N, n, n, n) of ``B_j = G ∇²φ_j G`` (symmetrised) from the
+    interval Hessians ``[∇²φ_j]`` (N, n, n, n)."""
+    glo, ghi = cmatmul(fns.G, hlo, hhi)  # G ∇²φ_j   [j, a, c]
+    glo, ghi = cmatmul(fns.G, np.swapaxes(glo, 2, 3), np.swapaxes(ghi, 2, 3))
+    return _symmetrised(*mid_rad(glo, ghi))
+
+
+def _xi_hessians(
+    fns: TerminalFunctions, B: tuple[FloatArray, FloatArray], s: float
+) -> tuple[FloatArray, FloatArray]:
+    """Midpoints and radii (N, n, n, n) of ``A_i = ∂²_ξ ê_i = Σ_j s H_ij B_j``
+    (``H = P^{1/2}``) from those of ``B_j`` (:func:`_g_hessians`); ``s H`` is rounded:
+    its radius is a relative 1e-12."""
+    N = B[0].shape[0]
+    sH = s * fns.H
+    Hc = np.broadcast_to(sH, (N, *sH.shape))
+    Hr = np.broadcast_to(1e-12 * np.abs(sH) + 1e-300, (N, *sH.shape))
+    return _contracted(Hc, Hr, *B)
+
+
+def _symmetrised(c: FloatArray, r: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """``½(A + Aᵀ)`` of midpoint-radius matrices (..., n, n): ``uᵀAu`` is unchanged; the
+    midpoint's rounding goes into the radius."""
+    cs = 0.5 * (c + np.swapaxes(c, -1, -2))
+    rs = up(0.5 * (r + np.swapaxes(r, -1, -2)) + 2.0 * UNIT_ROUNDOFF * np.abs(cs))
+    return cs, rs
+
+
+def form_bounds(c: FloatArray, r: FloatArray) -> FloatArray:
+    """``λ_k ≥ max_{‖u‖=1} |uᵀ A_k u|`` (N, k) over symmetric interval matrices
+    ``A_k ∈ c_k ± r_k`` (N, k, n, n) (c symmetric, r ≥ 0 symmetric).
+
+    The smaller of ``λ_max(|c| + r)`` (entrywise magnitudes: ``|uᵀAu| ≤ |u|ᵀ|A||u|``) and
+    ``max|λ(c)| + λ_max(r)`` (Weyl; ``‖r‖₂ = λ_max(r)`` for a nonnegative symmetric r),
+    each widened by :data:`LINALG_SAFETY` times a Frobenius norm and rounded up;
+    ``inf`` where an entry is not finite.
+
+    Parameters
+    ----------
+    c, r : numpy.ndarray
+        Shape (N, k, n, n): midpoints and radii.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (N, k).
+    """
+    N, k, n = c.shape[0], c.shape[1], c.shape[2]
+    finite = np.isfinite(c).all(axis=(2, 3)) & np.isfinite(r).all(axis=(2, 3))
+    ok = finite[:, :, None, None]
+    c0, r0 = np.where(ok, c, 0.0), np.where(ok, r, 0.0)
+    mag_ = up(np.abs(c0) + r0)
+
+    def top(X: FloatArray, absolute: bool) -> FloatArray:
+        ev = np.linalg.eigvalsh(X.reshape(-1, n, n)).reshape(N, k, n)
+        e = np.abs(ev).max(axis=2) if absolute else np.maximum(ev[:, :, -1], 0.0)
+        fro = np.sqrt(np.sum(X * X, axis=(2, 3)))
+        return up(e + LINALG_SAFETY * fro + 1e-300)
+
+    ent = top(mag_, False)
+    weyl = up(top(c0, True) + top(r0, False))
+    return np.where(finite, np.minimum(ent, weyl), INF)
+
+
+def _contracted(
+    Nc: FloatArray, Nr: FloatArray, Ac: FloatArray, Ar: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """``T_k = Σ_i N_ki A_i`` (N, n, n, n) for ``N ∈ Nc ± Nr`` (N, n, n) and
+    ``A_i ∈ Ac_i ± Ar_i`` (N, n, n, n), midpoint and radius: ``Σ Nc Ac ±
+    (Σ |Nc| Ar + Nr (|Ac| + Ar) + γ Σ |Nc||Ac|)`` (γ the rounding of the n-term sums)."""
+    n = Nc.shape[1]
+    g = 2.0 * (n + 2) * UNIT_ROUNDOFF
+    with np.errstate(invalid="ignore"):
+        Tc = np.einsum("bki,biac->bkac", Nc, Ac)
+        absN, absA = np.abs(Nc), np.abs(Ac)
+        rad = (
+            np.einsum("bki,biac->bkac", absN, Ar)
+            + np.einsum("bki,biac->bkac", Nr, up(absA + Ar))
+            + g * np.einsum("bki,biac->bkac", absN, absA)
+        )
+    rad = up(up(rad) * (1.0 + g) + 1e-300)
+    return _symmetrised(Tc, np.where(np.isnan(rad), INF, rad))
+
+
+@dataclass(frozen=True, eq=False)
+class WeightFrames:
+    """The weights of the sign-keeping bound of the cross term ``2(Mξ)ᵀê`` on N y-boxes,
+    for F quadratic forms ``W`` (F = 2: the decrease, ``W = S(y)``; the invariance,
+    ``W = κ²I − M(y)ᵀM(y) = κ²I − C + S(y)``).
+
+    For a symmetric float matrix Z (about ``W_c^{-1/2}``, ``W_c`` the midpoint of ``[W]``)
+    and ``τ = ‖Z^{-1}ξ‖``: ``ξᵀW(y)ξ ≥ γ τ²`` on the box (``γ ≤ λ_min([Z W Z])``) and
+    ``τ ≥ ν ‖ξ‖`` (``ν ≤ 1/‖Z‖₂``); then ``|2ξᵀMᵀê| = 2|(Z^{-1}ξ)ᵀ(Z Mᵀ ê)| ≤ 2τ b ‖ξ‖²``
+    with ``b`` of :func:`box_remainders`.
+
+    Attributes
+    ----------
+    Z : numpy.ndarray
+        Shape (N, F, n, n): the (exactly symmetric) weight matrices.
+    gamma : numpy.ndarray
+        Shape (N, F): ``γ`` (``≤ 0``: the frame bounds nothing).
+    nu : numpy.ndarray
+        Shape (N, F): ``ν``.
+    """
+
+    Z: FloatArray
+    gamma: FloatArray
+    nu: FloatArray
+
+
+def weight_frames(mat: YBoxData, C: FloatArray, kappa2: float) -> WeightFrames:
+    """The frames of the decrease (``W = S``) and of the invariance at ``κ²``
+    (``W = κ²I − C + S``, since ``MᵀM = C − S``) from the interval matrices ``[S]`` of the
+    y-boxes; ``γ = λ_min(mid [ZWZ]) − ‖rad [ZWZ]‖₂`` (Weyl) rounded down.
+
+    Parameters
+    ----------
+    mat : YBoxData
+        ``Slo``, ``Shi`` (N, n, n) of :meth:`~.functions.TerminalFunctions.matrices`.
+    C : numpy.ndarray
+        Shape (n, n): ``I − G Q G`` (:attr:`~.functions.TerminalFunctions.C`).
+    kappa2 : float
+        ``κ² = ρ/ρ_Ω``.
+
+    Returns
+    -------
+    WeightFrames
+    """
+    Slo, Shi = mat.Slo, mat.Shi
+    N, n = Slo.shape[0], Slo.shape[1]
+    E = kappa2 * np.eye(n) - C
+    Elo = down(np.minimum(E, E.T))  # one rounding of κ²I − C (and its asymmetry) covered
+    Ehi = up(np.maximum(E, E.T))
+    Z = np.zeros((N, 2, n, n))
+    gamma = np.full((N, 2), -INF)
+    nu = np.zeros((N, 2))
+    for f, (wlo, whi) in enumerate(((Slo, Shi), (down(Slo + Elo), up(Shi + Ehi)))):
+        finite = np.isfinite(wlo).all(axis=(1, 2)) & np.isfinite(whi).all(axis=(1, 2))
+        wc, _ = mid_rad(
+            np.where(finite[:, None, None], wlo, 0.0), np.where(finite[:, None, None], whi, 0.0)
+        )
+        wc = 0.5 * (wc + np.swapaxes(wc, 1, 2))
+        ev, V = np.linalg.eigh(wc)
+        scale = np.maximum(np.abs(ev).max(axis=1, keepdims=True), 1e-300)
+        ev = np.maximum(ev, 1e-6 * scale)
+        z = np.einsum("bij,bj,bkj->bik", V, ev**-0.5, V)
+        z = 0.5 * (z + np.swapaxes(z, 1, 2))
+        xlo, xhi = cmatmul(z, wlo, whi)  # Z W
+        ylo, yhi = cmatmul(z, np.swapaxes(xlo, 1, 2), np.swapaxes(xhi, 1, 2))  # Z (W Z)
+        yc, yr = mid_rad(ylo, yhi)
+        g = down(lam_min_dn(yc) - norm2_up(yr))
+        Z[:, f] = z
+        gamma[:, f] = np.where(finite & np.isfinite(g), g, -INF)
+        nu[:, f] = np.where(finite, down(1.0 / norm2_up(z)), 0.0)
+    return WeightFrames(Z, gamma, nu)
+
+
+@dataclass(frozen=True, eq=False)
+class Remainders:
+    """Bounds of the linearisation remainder on N y-boxes (``‖ξ‖ ≤ r``).
+
+    Attributes
+    ----------
+    beta : numpy.ndarray
+        Shape (N,): ``‖ê(y, ξ)‖ ≤ ½ β ‖ξ‖²``.
+    b : numpy.ndarray
+        Shape (N, F): ``‖Z_f M(y)ᵀ ê(y, ξ)‖ ≤ b_f ‖ξ‖²`` for the frames of
+        :class:`WeightFrames` (F = 0 without frames).
+    """
+
+    beta: FloatArray
+    b: FloatArray
+
+
+def box_remainders(
+    fns: TerminalFunctions,
+    ylo: FloatArray,
+    yhi: FloatArray,
+    s: float,
+    r: float = 1.0,
+    segments: int = SEGMENTS,
+    mat: YBoxData | None = None,
+    frames: WeightFrames | None = None,
+) -> Remainders:
+    """``β_b`` and the weighted remainders ``b_f`` of the y-boxes (``‖ξ‖ ≤ r``).
+
+    ``ê(y, 0) = 0`` and ``∇_ξ ê(y, 0) = 0``, so (Taylor, integral remainder)
+    ``ê_i(ξ) = ∫₀¹ (1 − t) ξᵀ A_i(tξ) ξ dt`` with ``A_i = ∂²_ξ ê_i = s P^{1/2}[G ∇²φ_j G]_j``.
+    The segment ``t ∈ [0, 1]`` is cut at ``t_k = k/K`` (``K = segments``); on piece k,
+    ``A_i(tξ)`` lies in its enclosure ``[A_i]^{(k)}`` over the box hull of
+    ``x_s(Y_b) ± t_{k+1} r s σ_x``, ``u_s(Y_b) ± t_{k+1} r s σ_u`` (which contains every
+    ``tδ``, ``‖δ‖_P ≤ rs``), where ``|ξᵀA_iξ| ≤ λ_i^{(k)}‖ξ‖²`` (:func:`form_bounds`) and
+    ``β^{(k)} = ‖(λ_i^{(k)})_i‖``; with ``∫_{t_k}^{t_{k+1}} 2(1 − t) dt = w_k``,
+    ``β_b = Σ_k w_k β^{(k)}`` (the large Hessians near the rim of Ω weigh little).
+
+    With frames: ``Z Mᵀ ê = ∫₀¹ (1 − t) (ξᵀ T_k(tξ) ξ)_k dt``, ``T_k = Σ_i (Z Mᵀ)_ki A_i``,
+    enclosed from ``[Z Mᵀ]`` (``[M]`` of ``mat``) and ``[A_i]^{(k)}`` (midpoint-radius
+    products), and ``b_f = ½ Σ_k w_k ‖(λ(T_k))_k‖`` as above: the direction of ``ê``
+    relative to ``Mξ`` is kept (no ``‖M‖ ‖ê‖``). Each step rounded up; ``inf`` where an
+    enclosure leaves the plant's domain. Evaluated in batches of bounded memory
+    (:data:`BATCH_BYTES`).
+
+    Parameters
+    ----------
+    fns : TerminalFunctions
+        The ingredients (``hess``, ``xu``, ``P``, ``K``).
+    ylo, yhi : numpy.ndarray
+        Shape (N, p): the y-boxes.
+    s : float
+        ``√ρ_Ω``.
+    r : float
+        Radius (fraction of s) of the ball of ξ.
+    segments : int
+        Pieces K of the segment ``[0, ξ]`` (K Hessian enclosures per box).
+    mat : YBoxData, optional
+        The interval matrices of the boxes (needed with ``frames``).
+    frames : WeightFrames, optional
+        The weights Z (N, F, n, n); without, ``b`` has F = 0 columns.
+
+    Returns
+    -------
+    Remainders
+    """
+    n, m = fns.n, fns.m
+    N = ylo.shape[0]
+    K = max(int(segments), 1)
+    F = 0 if frames is None else frames.Z.shape[1]
+    beta = np.zeros(N)
+    bw = np.zeros((N, F))
+    sig_x, sig_u = support_widths(fns.K, fns.P)
+    step = _batch_size(n, m)
+    NZ: list[tuple[FloatArray, FloatArray]] = []
+    if frames is not None:
+        if mat is None:
+            raise ValueError("box_remainders: frames need the interval matrices mat")
+        MTlo, MThi = np.swapaxes(mat.Mlo, 1, 2), np.swapaxes(mat.Mhi, 1, 2)
+        sHt = (s * fns.H).T
+        for f in range(F):
+            zlo, zhi = cmatmul(frames.Z[:, f], MTlo, MThi)  # Z Mᵀ
+            # (Z Mᵀ s H)ᵀ = (s H)ᵀ (Z Mᵀ)ᵀ; s H rounded: a relative 1e-12 more
+            qlo, qhi = cmatmul(sHt, np.swapaxes(zlo, 1, 2), np.swapaxes(zhi, 1, 2))
+            qc, qr = mid_rad(np.swapaxes(qlo, 1, 2), np.swapaxes(qhi, 1, 2))
+            NZ.append((qc, up(qr + 1e-12 * np.abs(qc) + 1e-300)))
+    for a in range(0, N, step):
+        b = min(a + step, N)
+        wlo, whi, _, _ = fns.xu.enclose(ylo[a:b], yhi[a:b])
+        for k in range(K):
+            t0, t1 = k / K, (k + 1) / K
+            w = float(up(np.array((1.0 - t0) ** 2 - (1.0 - t1) ** 2)))
+            rt = t1 * r * s
+            rad = np.concatenate([up(rt * sig_x * (1 + 1e-12)), up(rt * sig_u * (1 + 1e-12))])
+            lo_k, hi_k = down(wlo - rad), up(whi + rad)
+            Bv = _g_hessians(fns, *_hessian_enclosure(fns, lo_k, hi_k))
+            lam = form_bounds(*_xi_hessians(fns, Bv, s))
+            beta[a:b] = up(beta[a:b] + up(w * _norm_up(lam)))
+            for f, (Nc, Nr) in enumerate(NZ):
+                tk = _norm_up(form_bounds(*_contracted(Nc[a:b], Nr[a:b], *Bv)))
+                bw[a:b, f] = up(bw[a:b, f] + up(0.5 * w * tk))
+    beta = np.where(np.isnan(beta), INF, beta)
+    return Remainders(beta, np.where(np.isnan(bw), INF, bw))
+
+
+def _hessian_enclosure(
+    fns: TerminalFunctions, lo: FloatArray, hi: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Natural interval ``[∇²φ_j]`` (N, n, n, n) over the boxes of ``w = (x, u)`` (N, n+m);
+    ``±inf`` where a box leaves the plant's domain."""
+    n, N = fns.n, lo.shape[0]
+    res = fns.hess.evaluate_flat_detailed(lo, hi)
+    bad = res.domain | res.singular
+    hlo = np.where(bad, -INF, res.lo).reshape(N, n, n, n)
+    hhi = np.where(bad, INF, res.hi).reshape(N, n, n, n)
+    return hlo, hhi
+
+
+def _norm_up(lam: FloatArray) -> FloatArray:
+    """``‖λ‖`` (N,) rounded up from bounds (N, k) ≥ 0; ``inf`` where one is."""
+    with np.errstate(invalid="ignore"):
+        out = up(np.sqrt(sum_up(up(lam * lam), axis=1)))
+    return np.where(np.isfinite(lam).all(axis=1), out, INF)
 
 
 def box_betas(
@@ -150,18 +450,8 @@ def box_betas(
     r: float = 1.0,
     segments: int = SEGMENTS,
 ) -> FloatArray:
-    """``β_b`` (N,) with ``‖ê(y, ξ)‖ ≤ ½ β_b ‖ξ‖²`` for ``y ∈ Y_b`` and ``‖ξ‖ ≤ r``.
-
-    ``ê(y, 0) = 0`` and ``∇_ξ ê(y, 0) = 0``, so (Taylor, integral remainder)
-    ``ê_i(ξ) = ∫₀¹ (1 − t) ξᵀ A_i(tξ) ξ dt`` with ``A_i = ∂²_ξ ê_i = s P^{1/2}[G ∇²φ_j G]_j``.
-    The segment ``t ∈ [0, 1]`` is cut at ``t_k = k/K`` (``K = segments``); on piece k,
-    ``A_i(tξ)`` lies in its enclosure over the box hull of ``x_s(Y_b) ± t_{k+1} r s σ_x``,
-    ``u_s(Y_b) ± t_{k+1} r s σ_u`` (which contains every ``tδ``, ``‖δ‖_P ≤ rs``), where
-    ``|ξᵀA_iξ| ≤ λ_max(Ā_i)‖ξ‖²`` (``Ā_i ≥ |A_i|`` entrywise) and
-    ``β^{(k)} = ‖(λ_max(Ā_i))_i‖``; with ``∫_{t_k}^{t_{k+1}} 2(1 − t) dt = w_k``,
-    ``β_b = Σ_k w_k β^{(k)}`` (the large Hessians near the rim of Ω weigh little). Each
-    step rounded up; ``inf`` where an enclosure leaves the plant's domain. Evaluated in
-    batches of bounded memory (:data:`BATCH_BYTES`).
+    """``β_b`` (N,) with ``‖ê(y, ξ)‖ ≤ ½ β_b ‖ξ‖²`` for ``y ∈ Y_b`` and ``‖ξ‖ ≤ r``
+    (:func:`box_remainders` without frames).
 
     Parameters
     ----------
@@ -181,27 +471,38 @@ def box_betas(
     numpy.ndarray
         Shape (N,).
     """
-    n, m = fns.n, fns.m
-    N = ylo.shape[0]
-    K = max(int(segments), 1)
-    out = np.zeros(N)
-    sig_x, sig_u = support_widths(fns.K, fns.P)
-    step = _batch_size(n, m)
-    for k in range(K):
-        t0, t1 = k / K, (k + 1) / K
-        w = float(up(np.array((1.0 - t0) ** 2 - (1.0 - t1) ** 2)))
-        rt = t1 * r * s
-        rad = np.concatenate([up(rt * sig_x * (1 + 1e-12)), up(rt * sig_u * (1 + 1e-12))])
-        for a in range(0, N, step):
-            b = min(a + step, N)
-            wlo, whi, _, _ = fns.xu.enclose(ylo[a:b], yhi[a:b])
-            res = fns.hess.evaluate_flat_detailed(down(wlo - rad), up(whi + rad))
-            nb = b - a
-            hlo = np.where(res.domain, -INF, res.lo).reshape(nb, n, n, n)
-            hhi = np.where(res.domain, INF, res.hi).reshape(nb, n, n, n)
-            bk = _beta(_xi_hessian_mag(fns, hlo, hhi, s))
-            out[a:b] = up(out[a:b] + up(w * bk))
-    return np.where(np.isnan(out), INF, out)
+    return box_remainders(fns, ylo, yhi, s, r, segments).beta
+
+
+def weighted_margin(
+    gamma: FloatArray, nu: FloatArray, b: FloatArray, beta: FloatArray
+) -> FloatArray:
+    """``m = γν² − 2νb − ¼β²`` rounded down (``−inf`` unless ``γ > 0`` and ``b ≤ γν``): with
+    ``ξᵀWξ ≥ γτ²``, ``τ = ‖Z^{-1}ξ‖ ≥ ν‖ξ‖``, ``|2ξᵀMᵀê| ≤ 2τb‖ξ‖²`` and ``‖ê‖ ≤ ½β‖ξ‖²``
+    (:class:`WeightFrames`), for ``r = ‖ξ‖ ≤ 1``
+    ``−ξᵀWξ + 2ξᵀMᵀê + ‖ê‖² ≤ max_{τ ≥ νr} (−γτ² + 2τbr²) + ¼β²r⁴ = −r²(γν² − 2νbr − ¼β²r²)``
+    (the concave quadratic in τ peaks at ``τ = br²/γ ≤ νr``), and the bracket is smallest
+    at ``r = 1``: the form is ``≤ −m r²``.
+
+    Parameters
+    ----------
+    gamma, nu, b : numpy.ndarray
+        Shape (N,) each: of one frame.
+    beta : numpy.ndarray
+        Shape (N,): ``β_b``.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (N,).
+    """
+    with np.errstate(invalid="ignore", over="ignore"):
+        lead = down(down(gamma * down(nu * nu)))
+        cross = up(2.0 * up(nu * b))
+        quad = up(0.25 * up(beta * beta))
+        out = down(lead - up(cross + quad))
+        valid = (gamma > 0) & (b <= down(gamma * nu)) & np.isfinite(b) & np.isfinite(beta)
+    return np.where(valid & ~np.isnan(out), out, -INF)
 
 
 def invariance_bound(lam: FloatArray, beta: FloatArray) -> FloatArray:
@@ -248,6 +549,58 @@ def decrease_bound(lam: FloatArray, mu: FloatArray, beta: FloatArray) -> FloatAr
         quad = up(0.25 * up(beta * beta))
         out = down(mu - up(cross + quad))
     return np.where(np.isnan(out), -INF, out)
+
+
+def ybox_bounds(
+    fns: TerminalFunctions,
+    ylo: FloatArray,
+    yhi: FloatArray,
+    s: float,
+    kappa2: float,
+) -> tuple[FloatArray, FloatArray]:
+    """The bounds of one round of the y-box search: ``c_b ≥ max ‖v‖²`` and the decrease
+    margin ``m_b`` on each box, each the better of the triangle-inequality bounds
+    (:func:`invariance_bound`, :func:`decrease_bound`) and the sign-keeping ones of the
+    frames (:func:`weight_frames`, :func:`weighted_margin`).
+
+    Invariance: with ``W = κ²I − MᵀM`` and ``m_inv`` its weighted margin,
+    ``‖v‖² = κ²r² − ξᵀWξ + 2ξᵀMᵀê + ‖ê‖² ≤ r²(κ² − m_inv) ≤ max(κ² − m_inv, 0)``.
+    Decrease: with ``W = S``, ``−ξᵀSξ + 2ξᵀMᵀê + ‖ê‖² ≤ −m_dec r²``.
+
+    Parameters
+    ----------
+    fns : TerminalFunctions
+        The ingredients.
+    ylo, yhi : numpy.ndarray
+        Shape (N, p): the y-boxes.
+    s : float
+        ``√ρ_Ω``.
+    kappa2 : float
+        ``κ² = ρ/ρ_Ω``.
+
+    Returns
+    -------
+    c, m : numpy.ndarray
+        Shape (N,) each (``inf`` / ``-inf`` where unknown).
+    """
+    mat = fns.matrices(ylo, yhi)
+    fr = weight_frames(mat, fns.C, kappa2)
+    rem = box_remainders(fns, ylo, yhi, s, mat=mat, frames=fr)
+    return _combine(mat, fr, rem, kappa2)
+
+
+def _combine(
+    mat: YBoxData, fr: WeightFrames, rem: Remainders, kappa2: float
+) -> tuple[FloatArray, FloatArray]:
+    """``c_b``, ``m_b`` (N,) each: the better of the triangle-inequality and the
+    sign-keeping bounds (:func:`ybox_bounds`)."""
+    c = invariance_bound(mat.lam, rem.beta)
+    m_inv = weighted_margin(fr.gamma[:, 1], fr.nu[:, 1], rem.b[:, 1], rem.beta)
+    with np.errstate(invalid="ignore"):
+        c_new = np.where(np.isfinite(m_inv), np.maximum(up(kappa2 - m_inv), 0.0), INF)
+    d = decrease_bound(mat.lam, mat.mu, rem.beta)
+    m_dec = weighted_margin(fr.gamma[:, 0], fr.nu[:, 0], rem.b[:, 0], rem.beta)
+    return np.minimum(c, c_new), np.maximum(d, m_dec)
 
 
 @dataclass(frozen=True, eq=False)
@@ -356,9 +709,7 @@ def ybox_search(
     scale = np.maximum(V.max(axis=0) - V.min(axis=0), 1e-300)
 
     def evaluate(lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray]:
-        mat = fns.matrices(lo, hi)
-        beta = box_betas(fns, lo, hi, s)
-        return invariance_bound(mat.lam, beta), decrease_bound(mat.lam, mat.mu, beta)
+        return ybox_bounds(fns, lo, hi, s, kappa2)
 
     def bound(bx: Boxes) -> _YItem:
         c, d = evaluate(bx.lo, bx.hi)

@@ -18,9 +18,13 @@ from rnmpct_cli.certify.ybox import (
     DIRECTIONAL_MAX_VERTICES,
     TerminalMethod,
     box_betas,
+    box_remainders,
     decrease_bound,
     directional_affordable,
+    form_bounds,
     invariance_bound,
+    weight_frames,
+    ybox_bounds,
     ybox_memory_bytes,
     ybox_search,
 )
@@ -115,6 +119,104 @@ def test_ybox_bounds_are_above_the_sampled_maxima(which, request):
         assert lam[ok].max() <= mat.lam[b] and mu[ok].min() >= mat.mu[b]
         checked += 1
     assert checked >= 4
+
+
+def _sampled_parts(design, plant, ys, xis, s):
+    """Exact (floating-point) ``M(y)`` (N, n, n), ``ê = v − Mξ`` (N, n), ``S(y)`` (N, n, n)
+    and ``‖v‖²`` (N,) at the points, from the plant's own map and Jacobians."""
+    K, P, Q = design.gain.K, design.gain.P, design.spec.Q
+    H, G = sqrt_factors(P)
+    n, N = plant.n, ys.shape[0]
+    xs, us = plant.closed_form.map(N)(ys.T)
+    xs, us = np.asarray(xs).T, np.asarray(us).T
+    delta = s * xis @ G.T
+    w0 = np.zeros((plant.r, N))
+    xp = np.asarray(plant.f.map(N)((xs + delta).T, (us + delta @ K.T).T, w0)).T
+    fx, fu, _ = plant.jac.map(N)(xs.T, us.T, w0)
+    fx = np.asarray(fx).reshape(n, N, n).transpose(1, 0, 2)
+    fu = np.asarray(fu).reshape(n, N, plant.m).transpose(1, 0, 2)
+    M = H[None] @ (fx + fu @ K) @ G[None]
+    v = (xp - xs) @ H.T / s
+    e = v - np.einsum("nij,nj->ni", M, xis)
+    C = np.eye(n) - G @ Q @ G
+    S = C[None] - np.transpose(M, (0, 2, 1)) @ M
+    return M, e, S, np.sum(v * v, axis=1)
+
+
+@pytest.mark.parametrize("which", ["four_tank", "cascade6"])
+def test_sign_keeping_bounds_are_above_the_sampled_values(which, request):
+    """Each ingredient of the sign-keeping bound against brute force on many (y, ξ): the
+    frames (``ξᵀWξ ≥ γ‖Z⁻¹ξ‖²`` with ``W = S`` and ``W = κ²I − MᵀM``, ``ν ≤ 1/‖Z‖``), the
+    weighted remainders ``‖Z Mᵀê‖ ≤ b‖ξ‖²``, ``‖ê‖ ≤ ½β‖ξ‖²``, and the combined
+    ``c_b ≥ max‖v‖²``, ``m_b``."""
+    design, plant = request.getfixturevalue("ref" if which == "four_tank" else which)
+    fns = TerminalFunctions.for_design(design, plant)
+    rho = design.level.rho
+    s = math.sqrt(omega_level(rho, terminal_inflation(design)))
+    k2 = rho / (s * s)
+    ylo, yhi = cover_boxes(design.setpoints.polytope, 8)
+    pick = np.linspace(0, ylo.shape[0] - 1, 12).astype(int)  # boxes spread over Y_t
+    ylo, yhi = ylo[pick], yhi[pick]
+    mat = fns.matrices(ylo, yhi)
+    fr = weight_frames(mat, fns.C, k2)
+    rems = [box_remainders(fns, ylo, yhi, s, mat=mat, frames=fr)]
+    c_ub, m_lb = ybox_bounds(fns, ylo, yhi, s, k2)
+    rng = np.random.default_rng(RNG_SEED + 1)
+    n, checked, gammas = plant.n, 0, 0
+    for b in range(ylo.shape[0]):
+        if not (np.isfinite(rems[0].beta[b]) and np.isfinite(rems[0].b[b]).all()):
+            continue
+        ys, xis = _points(ylo[b], yhi[b], n, 1500, rng)
+        M, e, S, v2 = _sampled_parts(design, plant, ys, xis, s)
+        ok = np.isfinite(e).all(axis=1)
+        assert ok.sum() > 1000
+        xi, e, M, S, v2 = xis[ok], e[ok], M[ok], S[ok], v2[ok]
+        r2 = np.sum(xi * xi, axis=1)
+        Mte = np.einsum("nij,ni->nj", M, e)  # Mᵀ ê
+        W = (S, k2 * np.eye(n)[None] - np.transpose(M, (0, 2, 1)) @ M)
+        for f in range(2):
+            Z = fr.Z[b, f]
+            assert np.allclose(Z, Z.T, rtol=0, atol=0)
+            assert fr.nu[b, f] <= 1.0 / np.linalg.norm(Z, 2)
+            if fr.gamma[b, f] > 0:
+                zi = np.linalg.solve(Z, xi.T).T  # Z⁻¹ξ
+                quad = np.einsum("ni,nij,nj->n", xi, W[f], xi)
+                assert (quad >= fr.gamma[b, f] * np.sum(zi * zi, axis=1) - 1e-12).all()
+                gammas += 1
+            for rem in rems:
+                assert (np.linalg.norm(Mte @ Z.T, axis=1) / r2).max() <= rem.b[b, f]
+        for rem in rems:
+            assert (np.linalg.norm(e, axis=1) / r2).max() <= 0.5 * rem.beta[b]
+        C = fns.C
+        dec = (v2 - np.einsum("ni,ij,nj->n", xi, C, xi)) / r2
+        assert v2.max() <= c_ub[b] and dec.max() <= -m_lb[b]
+        checked += 1
+    assert checked >= 4 and gammas >= 4
+
+
+def test_form_bounds_against_sampled_symmetric_matrices():
+    """``max |uᵀAu|`` over sampled symmetric matrices in the interval (and their
+    eigenvectors) stays below :func:`form_bounds`, and the bound is no worse than either
+    of its two forms."""
+    rng = np.random.default_rng(RNG_SEED)
+    n, k = 4, 3
+    c = rng.standard_normal((2, k, n, n))
+    c = 0.5 * (c + np.swapaxes(c, -1, -2))
+    r = np.abs(rng.standard_normal((2, k, n, n))) * np.array([0.05, 1.0])[:, None, None, None]
+    r = 0.5 * (r + np.swapaxes(r, -1, -2))
+    lam = form_bounds(c, r)
+    for _ in range(300):
+        E = rng.uniform(-1, 1, (2, k, n, n))
+        E = np.where(rng.random(E.shape) < 0.5, np.sign(E), E)
+        E = np.triu(E) + np.swapaxes(np.triu(E, 1), -1, -2)  # symmetric, |E| ≤ 1
+        ev = np.linalg.eigvalsh(c + r * E)
+        assert (np.abs(ev).max(axis=-1) <= lam).all()
+    ent = np.linalg.eigvalsh(np.abs(c) + r)[..., -1]
+    weyl = np.abs(np.linalg.eigvalsh(c)).max(axis=-1) + np.linalg.eigvalsh(r)[..., -1]
+    assert (lam <= np.minimum(ent, weyl) * (1 + 1e-8) + 1e-12).all()
+    # a non-finite entry bounds nothing
+    r[0, 0, 0, 0] = np.inf
+    assert np.isinf(form_bounds(c, r)[0, 0])
 
 
 def test_too_large_or_too_small_rho_is_not_certified(cascade6, cascade6_reuse):
