@@ -230,7 +230,7 @@ def _contracted(
     """``T_k = Σ_i N_ki A_i`` (N, n, n, n) for ``N ∈ Nc ± Nr`` (N, n, n) and
     ``A_i ∈ Ac_i ± Ar_i`` (N, n, n, n), midpoint and radius: ``Σ Nc Ac ±
     (Σ |Nc| Ar + Nr (|Ac| + Ar) + γ Σ |Nc||Ac|)`` (γ the rounding of the n-term sums)."""
-    n = Nc.shape[1]
+    n = Nc.shape[2]  # terms of each sum
     g = 2.0 * (n + 2) * UNIT_ROUNDOFF
     with np.errstate(invalid="ignore"):
         Tc = np.einsum("bki,biac->bkac", Nc, Ac)

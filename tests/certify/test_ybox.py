@@ -252,7 +252,8 @@ def test_rule_memory_and_determinism_on_the_cascade(cascade6, cascade6_reuse):
     n, p, m = plant.n, plant.p, plant.m
     assert not directional_affordable(n, p) and directional_affordable(4, 2)
     assert 2 ** (4 + 2) <= DIRECTIONAL_MAX_VERTICES < 2 ** (6 + 2)
-    runs = [certify_terminal(design, plant, 0.5 * design.level.rho, **cascade6_reuse) for _ in "ab"]
+    # at 20ρ part of Ω leaves the plant's domain: the search ends after a few rounds
+    runs = [certify_terminal(design, plant, 20 * design.level.rho, **cascade6_reuse) for _ in "ab"]
     a, b = runs
     assert a is not None and b is not None
     assert a.kind is TerminalMethod.YBOX and a.inner_radius == 1.0
