@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from rnmpct_cli.model.plant import build_plant
 from rnmpct_cli.verify import Evidence, verify_design
 from rnmpct_cli.verify.assumptions import offset_vs_terminal_b1
 from rnmpct_cli.verify.certified import IMPLICIT_CONDITIONS, NEEDS_CLOSED_FORM
@@ -77,19 +78,25 @@ def test_the_certificate_is_the_same_every_run(pendulum, certified) -> None:
         ), name
 
 
-def test_a_spent_box_budget_is_not_certified_and_says_so(pendulum) -> None:
-    """The directional search at the pendulum's ρ needs more than 50 boxes: with 50 it runs
-    out, and the invariance, which only it decides, stays sampled, flagged NOT CERTIFIED with
-    the budget spent, the boxes left unsettled and the option to raise; never a certified
-    pass. The decrease holds on every y-box by the y-box bounds alone (no budget spent)."""
+def test_a_spent_box_budget_is_not_certified_and_says_so(pendulum, reference) -> None:
+    """On the pendulum the y-box bounds alone settle Ass. 7.5 and the decrease (the
+    sign-keeping bound: no directional box, so a budget of 50 changes nothing). On the
+    four-tank the directional search needs about 120 000 boxes: with 50 it runs out, and both
+    conditions it decides stay sampled, flagged NOT CERTIFIED with the budget spent, the boxes
+    left unsettled and the option to raise; never a certified pass."""
     _, plant, design, _ = pendulum
     checks = {c.name: c for c in verify_design(design, plant, certify=True, max_boxes=50)}
-    c = checks["ass7.5_invariance"]
-    assert c.evidence is Evidence.SAMPLED and "NOT CERTIFIED" in c.detail
-    assert "box budget of 50 spent with" in c.not_certified
-    assert "boxes unsettled: raise --max-boxes" in c.not_certified
-    c = checks["ass7.lyapunov_decrease"]
-    assert c.evidence is Evidence.CERTIFIED and "y-box interval matrices" in c.method
+    for name in ("ass7.5_invariance", "ass7.lyapunov_decrease"):
+        c = checks[name]
+        assert c.evidence is Evidence.CERTIFIED and "y-box interval matrices" in c.method
+        assert c.not_certified == ""
+    plant4 = build_plant(reference.spec)
+    checks = {c.name: c for c in verify_design(reference, plant4, certify=True, max_boxes=50)}
+    for name in ("ass7.5_invariance", "ass7.lyapunov_decrease"):
+        c = checks[name]
+        assert c.evidence is Evidence.SAMPLED and "NOT CERTIFIED" in c.detail
+        assert "box budget of 50 spent with" in c.not_certified
+        assert "boxes unsettled: raise --max-boxes" in c.not_certified
     # the other searches keep their own budgets: still certified
     assert checks["ass7.2_omega_in_Z"].evidence is Evidence.CERTIFIED
     assert checks["lmi.contraction"].evidence is Evidence.CERTIFIED
