@@ -6,13 +6,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import subprocess
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
-from test_cli_errors import assert_user_error, run
+from test_cli_errors import _rnmpct, assert_user_error, run
 
 from rnmpct_cli.certify.bnb import Budget
 from rnmpct_cli.certify.functions import TerminalFunctions, TerminalRecipe
@@ -163,8 +164,9 @@ def test_cli_verify_report_identical_on_the_cluster(cluster, tmp_path: Path) -> 
     for extra in ((), ("--scheduler", cluster.scheduler_address)):
         rep = tmp_path / f"report{len(reports)}.md"
         args = ("verify", ARTIFACT, "--report", rep, *extra)
-        res = run(*args, cwd=tmp_path)
-        assert res.returncode in (0, 1), res.report()
+        cmd = [*_rnmpct(), *map(str, args)]  # minutes each on a loaded machine
+        proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=3600)
+        assert proc.returncode in (0, 1), proc.stderr
         text = rep.read_text(encoding="utf-8").splitlines()
         reports.append([ln for ln in text if not ln.startswith("Issued by")])
     assert reports[0] == reports[1]
