@@ -38,8 +38,8 @@ def test_without_closed_form_the_checks_are_certified_from_krawczyk_enclosures(
     pendulum, certified
 ) -> None:
     """The pendulum with its closed form hidden: every check that needs steady states is
-    certified from the Krawczyk enclosures (Ass. 7.5 by the directional branch and bound
-    over their chain-rule forms), as with the closed form."""
+    certified from the Krawczyk enclosures (Ass. 7.5 by the per-y-box bounds over their
+    steady-state boxes), as with the closed form."""
     _, plant, design, _ = pendulum
     checks = _certified(design, replace(plant, closed_form=None))
     assert set(IMPLICIT_CONDITIONS) == set(NEEDS_CLOSED_FORM)
@@ -47,7 +47,7 @@ def test_without_closed_form_the_checks_are_certified_from_krawczyk_enclosures(
         c, ref = checks[n], certified[n]
         assert ref.evidence is Evidence.CERTIFIED, n
         assert c.evidence is Evidence.CERTIFIED and c.passed and c.margin >= 0, (n, c)
-    assert "directional" in checks["ass7.5_invariance"].method
+    assert "y-box" in checks["ass7.5_invariance"].method
     # L_g over Y_t from the Krawczyk derivatives against the closed form's over its box
     b1, ref = checks["ass10.offset_vs_terminal"].margin, certified["ass10.offset_vs_terminal"]
     assert ref.evidence is Evidence.CERTIFIED and b1 == pytest.approx(ref.margin, rel=0.05)
