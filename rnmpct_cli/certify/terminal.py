@@ -19,13 +19,13 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..design.types import Design, terminal_inflation
-from ..executor import Executor, Recipe
+from ..executor import MIN_PIECE, Executor, Recipe
 from ..model.plant import Plant
 from ..sets.ellipsoid import rho_omega as omega_level
 from ..sets.ellipsoid import support_widths
@@ -41,7 +41,14 @@ from .bnb import (
     cover_boxes,
     outside_polytope,
 )
-from .directional import Level, ball_beta, parallel_box_bounds, split_vertices, vertex_values
+from .directional import (
+    Level,
+    _threaded,
+    ball_beta,
+    parallel_box_bounds,
+    split_vertices,
+    vertex_values,
+)
 from .functions import TerminalFunctions, TerminalRecipe
 from .implicit import TerminalIngredients, design_terminal_functions
 from .linear import LinearCertificate, certify_linear
@@ -333,7 +340,7 @@ class _Directional:
     def _split_vertices(self, ch: _Item) -> tuple[FloatArray, FloatArray]:
         ex = self.executor
         if ex is None or not ex.remote:
-            return split_vertices(self.lv.fns, ch.lo, ch.hi, ch.dim, ch.vc, ch.vh, self.lv.s)
+            return _split_local(self, ch)
         return _split_remote(self, ex, ch)
 
     def split(self, pool: _Item, _n: int) -> tuple[_Fresh, IntArray]:
@@ -346,25 +353,28 @@ class _Directional:
         return _Fresh(lo, hi, *two, vc, vh), order[k:]
 
 
-def _split_piece(
-    fns: TerminalIngredients,
-    item: tuple[FloatArray, FloatArray, IntArray, FloatArray, FloatArray, float],
-) -> tuple[FloatArray, FloatArray]:
+_SplitItem = tuple[FloatArray, FloatArray, IntArray, FloatArray, FloatArray, float]
+
+
+def _split_piece(fns: TerminalIngredients, item: _SplitItem) -> tuple[FloatArray, FloatArray]:
     """:func:`split_vertices` of one span of boxes (a piece for an executor)."""
     lo, hi, dim, vc, vh, s = item
     return split_vertices(fns, lo, hi, dim, vc, vh, s)
 
 
-def _split_remote(d: _Directional, executor: Executor, ch: _Item) -> tuple[FloatArray, FloatArray]:
-    """:func:`split_vertices` of the boxes ``ch`` in spans on a remote executor, put back in
-    its order (all lower halves, then all upper halves); each box is evaluated on its own."""
-    N = len(ch)
-    cuts = np.linspace(0, N, executor.pieces(N) + 1).astype(int)
-    spans = list(itertools.pairwise(int(c) for c in cuts))
+def _split_spans(
+    d: _Directional,
+    ch: _Item,
+    spans: list[tuple[int, int]],
+    run: Callable[[list[_SplitItem]], list],
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`split_vertices` of the boxes ``ch`` in ``spans`` (``run`` maps the pieces, in
+    order), put back in its order (all lower halves, then all upper halves); each box is
+    evaluated on its own, so the result does not depend on the spans."""
     items = [
         (ch.lo[a:b], ch.hi[a:b], ch.dim[a:b], ch.vc[a:b], ch.vh[a:b], d.lv.s) for a, b in spans
     ]
-    res = executor.map(_split_piece, d.lv.fns, d.recipe, items)
+    res = run(items)
     halves = [(b - a, r) for (a, b), r in zip(spans, res, strict=True)]
     out = []
     for j in range(2):  # c, h
@@ -372,6 +382,32 @@ def _split_remote(d: _Directional, executor: Executor, ch: _Item) -> tuple[Float
         high = [r[j][m:] for m, r in halves]
         out.append(np.vstack(low + high))
     return out[0], out[1]
+
+
+def _split_remote(d: _Directional, executor: Executor, ch: _Item) -> tuple[FloatArray, FloatArray]:
+    """:func:`split_vertices` of the boxes ``ch`` in spans on a remote executor."""
+    N = len(ch)
+    cuts = np.linspace(0, N, executor.pieces(N) + 1).astype(int)
+    spans = list(itertools.pairwise(int(c) for c in cuts))
+    return _split_spans(
+        d, ch, spans, lambda items: executor.map(_split_piece, d.lv.fns, d.recipe, items)
+    )
+
+
+def _split_local(d: _Directional, ch: _Item) -> tuple[FloatArray, FloatArray]:
+    """:func:`split_vertices` of the boxes ``ch`` in this process: in two halves on the
+    threads of :func:`~.directional._threaded` when the batch is large (the interval tapes
+    release the GIL), else at once."""
+    N = len(ch)
+    spans = [(0, N // 2), (N // 2, N)] if N >= 2 * MIN_PIECE else [(0, N)]
+    fns = d.lv.fns
+
+    def run(items: list[_SplitItem]) -> list:
+        return _threaded(
+            lambda a, b: _split_piece(fns, items[a]), [(i, i + 1) for i in range(len(items))]
+        )
+
+    return _split_spans(d, ch, spans, run)
 
 
 def _directional_bnb(
