@@ -430,7 +430,9 @@ def ass7_terminal_conditions(design: Design, plant: Plant, yt: SetpointSamples) 
 
     ``max_Ω V_f(x⁺ − x_s) ≤ ρ`` and ``V_f(x⁺ − x_s) − V_f(x − x_s) + ℓ(x − x_s, 0) ≤ 0`` for
     ``x ∈ Ω(y_s)``, ``x⁺ = f(x, K(x − x_s) + u_s, 0)``, sampled over setpoints (the vertices
-    of Y_t and about 80 more) times 500 directions, then locally maximised.
+    of Y_t and about 80 more) times 500 directions, then locally maximised; the worst of
+    these and of the design's own level samples at the same ρ (``design.level``'s margins)
+    is reported, so that a violation found while designing is never hidden.
 
     Parameters
     ----------
@@ -461,6 +463,12 @@ def ass7_terminal_conditions(design: Design, plant: Plant, yt: SetpointSamples) 
     checker = TerminalChecker(plant, g.K, g.P)
     mc, md, _ = checker.worst(sv.x, sv.u, lv.rho, lv.rho_omega, n_dirs=500)
     method = f"sampled ({len(pick)} setpoints x 500 directions) + local max"
+    # the level step's own samples at this rho (same quantities) are evidence too: a
+    # violation it found is never hidden by a sample here that missed it
+    own = (-float(lv.margin_invariance), -float(lv.margin_decrease))
+    if all(np.isfinite(own)):
+        mc, md = max(mc, own[0]), max(md, own[1])
+        method += "; with the design's level samples"
     return [
         measured(
             names[0],

@@ -83,6 +83,21 @@ def test_rho_too_large_is_caught(reference, plant) -> None:
     assert {"ass7.2_omega_in_Z", "ass7.3_xf_in_Z"} <= failed
 
 
+def test_a_violation_the_level_step_found_is_not_hidden(reference, plant) -> None:
+    """The design's own level samples at ρ (its recorded margins) count in the check of
+    7.5: a violation found while designing fails the check even where verify's samples
+    miss it; the other condition is unchanged."""
+    own = {c.name: c for c in verify_design(reference, plant)}
+    assert own["ass7.5_invariance"].passed and reference.level.margin_invariance > 0
+    bad = replace(reference.level, margin_invariance=-1e-3)
+    checks = {c.name: c for c in verify_design(replace(reference, level=bad), plant)}
+    c = checks["ass7.5_invariance"]
+    assert not c.passed and c.margin == pytest.approx(-1e-3)
+    assert "level samples" in c.method
+    dec = "ass7.lyapunov_decrease"
+    assert checks[dec].margin == own[dec].margin and checks[dec].passed
+
+
 def test_rho_omega_too_small_is_caught(reference, plant) -> None:
     lv = reference.level
     failed = _failed(replace(reference, level=replace(lv, rho_omega=lv.rho)), plant)
