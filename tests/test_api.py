@@ -175,14 +175,15 @@ ALLOWED = {
     "errors": set(),
     "_version": set(),
     "_format": set(),
+    "_build": set(),  # a leaf: the cache directory and C compiler of compiled code
     "limits": {"errors"},  # a leaf beside errors.py: the maxima of the size options
     "executor": {"errors"},  # a leaf beside errors.py: where batches of evaluations run
     "model": {"errors", "_format", "limits"},
     "sets": {"errors", "_format"},
     "design": {"errors", "_format", "model", "sets", "executor"},
-    "certify": {"errors", "_format", "model", "sets", "design", "executor"},
+    "certify": {"errors", "_format", "_build", "model", "sets", "design", "executor"},
     "verify": {"errors", "_format", "_version", "model", "sets", "design", "certify", "executor"},
-    "control": {"errors", "_format", "model", "sets", "design"},
+    "control": {"errors", "_format", "_build", "model", "sets", "design"},
     "io": {"errors", "_format", "_version", "model", "sets", "design"},
     "sim": {"errors", "_format", "_version", "model", "sets", "design", "control", "io"},
     "runtime": {

@@ -44,7 +44,6 @@ import ctypes
 import functools
 import hashlib
 import os
-import shutil
 import subprocess
 import tempfile
 from pathlib import Path
@@ -52,6 +51,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from .._build import c_compiler, cache_dir
 from .rounding import BoolArray, FloatArray
 
 __all__ = [
@@ -297,27 +297,9 @@ int rnmpct_tape_run(int n_steps, const int *op, const int *o, const int *a, cons
 """
 
 
-def _cache_dir() -> Path:
-    """``$RNMPCT_CACHE_DIR``, else ``$XDG_CACHE_HOME/rnmpct``, else ``~/.cache/rnmpct``: the
-    directory of the online controller's compiled libraries too (certify/ does not
-    import control/)."""
-    env = os.environ.get("RNMPCT_CACHE_DIR")
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "rnmpct"
-
-
-def _compiler() -> str | None:
-    for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
-        if name and shutil.which(name):
-            return name
-    return None
-
-
 def _library_path(cc: str) -> Path:
     key = hashlib.sha256("\0".join([C_SOURCE, cc, *CFLAGS]).encode()).hexdigest()[:24]
-    return _cache_dir() / f"rnmpct_tape_{key}.so"
+    return cache_dir() / f"rnmpct_tape_{key}.so"
 
 
 def _build(lib: Path, cc: str, timeout: float = 120.0) -> bool:
@@ -351,7 +333,7 @@ def native_library() -> ctypes.CDLL | None:
     ctypes.CDLL or None
         Its function ``rnmpct_tape_run``; ctypes releases the GIL during the call.
     """
-    cc = _compiler()
+    cc = c_compiler()
     if cc is None:
         return None
     lib = _library_path(cc)

@@ -46,6 +46,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .._build import c_compiler, cache_dir
+
 
 class InPlace:
     """A CasADi function evaluated in place on preallocated numpy arrays.
@@ -124,22 +126,6 @@ def quiet_stdout() -> Iterator[None]:
 CFLAGS = ("-O1", "-ffp-contract=off", "-fPIC", "-shared")
 
 
-def cache_dir() -> Path:
-    """The directory of compiled libraries (see the module docstring)."""
-    env = os.environ.get("RNMPCT_CACHE_DIR")
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "rnmpct"
-
-
-def _compiler() -> str | None:
-    for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
-        if name and shutil.which(name):
-            return name
-    return None
-
-
 def _same_values(a: ca.Function, b: ca.Function, seed: int = 0) -> bool:
     """``a`` and ``b`` give bit-identical outputs at a few random inputs."""
     rng = np.random.default_rng(seed)
@@ -208,7 +194,7 @@ def compiled(funs: Sequence[ca.Function], timeout: float = 300.0) -> list[ca.Fun
         The functions with the names, signatures and sparsity patterns of ``funs``
         (``casadi.external`` of the library), reproducing their values bit for bit.
     """
-    cc = _compiler()
+    cc = c_compiler()
     if cc is None or not funs:
         return None
     try:
@@ -266,7 +252,7 @@ class BackgroundCompile:
         self._proc: subprocess.Popen[bytes] | None = None
         self.state = CompileState.FAILED
         """The :class:`CompileState`."""
-        cc = _compiler()
+        cc = c_compiler()
         if cc is None or not self._funs:
             return
         try:

@@ -30,7 +30,7 @@ def _functions() -> list[ca.Function]:
     return [f, g]
 
 
-needs_cc = pytest.mark.skipif(jit._compiler() is None, reason="no C compiler")
+needs_cc = pytest.mark.skipif(jit.c_compiler() is None, reason="no C compiler")
 
 
 @needs_cc
@@ -60,7 +60,7 @@ def test_compiled_functions_reproduce_the_uncompiled_values_and_are_cached(
 
 def test_no_compiler_returns_none(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("RNMPCT_CACHE_DIR", str(tmp_path / "cache"))
-    monkeypatch.setattr(jit, "_compiler", lambda: None)
+    monkeypatch.setattr(jit, "c_compiler", lambda: None)
     assert jit.compiled(_functions()) is None
 
 
@@ -107,7 +107,7 @@ def test_background_compile_failure_is_a_state(
     assert job.result(wait=True) is None and job.state is jit.CompileState.FAILED
     assert not list((tmp_path / "cache").glob("rnmpct_*.so"))
     assert not list((tmp_path / "cache").glob(".build-*"))
-    monkeypatch.setattr(jit, "_compiler", lambda: None)
+    monkeypatch.setattr(jit, "c_compiler", lambda: None)
     assert jit.BackgroundCompile(_functions()).state is jit.CompileState.FAILED
 
 
@@ -140,7 +140,7 @@ def test_cache_dir_follows_the_environment(monkeypatch: pytest.MonkeyPatch) -> N
 
 def test_compiler_lookup_prefers_cc_variable(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("CC", "no-such-compiler-rnmpct")
-    found = jit._compiler()
+    found = jit.c_compiler()
     assert found != "no-such-compiler-rnmpct"
     assert found is None or shutil.which(found)
 
