@@ -533,6 +533,21 @@ class LambdaMu:
     mu: FloatArray
 
 
+def _masked_ms(
+    glo: FloatArray, ghi: FloatArray, n: int
+) -> tuple[tuple[FloatArray, ...], FloatArray, FloatArray]:
+    """``[M]``, ``[S]`` (:func:`~.functions.interval_ms`) and λ̄_b, μ_b
+    (:func:`~.functions.weyl_lambda_mu`) from the enclosures ``[vec M; vec S]`` (N, 2n²);
+    ``λ̄_b = inf`` / ``μ_b = -inf`` where a box's enclosure is not finite (its steady states
+    are not enclosed)."""
+    ok = np.isfinite(glo).all(axis=1) & np.isfinite(ghi).all(axis=1)
+    mats = interval_ms(np.where(ok[:, None], glo, 0.0), np.where(ok[:, None], ghi, 0.0), n)
+    lam, mu = weyl_lambda_mu(*mats)
+    lam = np.where(ok & np.isfinite(lam), lam, INF)
+    mu = np.where(ok & np.isfinite(mu), mu, -INF)
+    return mats, lam, mu
+
+
 class ImplicitMatrices(StateFunctions):
     """``M = P^{1/2} A_K P^{-1/2}`` and ``S = C − MᵀM`` (``C = I − P^{-1/2} Q P^{-1/2}``) of
     the linearisation at the steady states, enclosed over y-boxes without a closed form:
@@ -630,12 +645,7 @@ class ImplicitMatrices(StateFunctions):
         LambdaMu
         """
         glo, ghi, _, _ = self.ms.enclose_z(ylo, yhi)
-        ok = np.isfinite(glo).all(axis=1) & np.isfinite(ghi).all(axis=1)
-        lam, mu = weyl_lambda_mu(
-            *interval_ms(np.where(ok[:, None], glo, 0.0), np.where(ok[:, None], ghi, 0.0), self.n)
-        )
-        lam = np.where(ok & np.isfinite(lam), lam, INF)
-        mu = np.where(ok & np.isfinite(mu), mu, -INF)
+        _, lam, mu = _masked_ms(glo, ghi, self.n)
         return LambdaMu(lam, mu)
 
     def matrices(self, ylo: FloatArray, yhi: FloatArray) -> YBoxData:
@@ -657,13 +667,7 @@ class ImplicitMatrices(StateFunctions):
         n, p = self.n, self.p
         N, nn = ylo.shape[0], n * n
         glo, ghi, jlo, jhi = self.ms.enclose_z(ylo, yhi)
-        ok = np.isfinite(glo).all(axis=1) & np.isfinite(ghi).all(axis=1)
-        Mlo, Mhi, Slo, Shi = interval_ms(
-            np.where(ok[:, None], glo, 0.0), np.where(ok[:, None], ghi, 0.0), n
-        )
-        lam, mu = weyl_lambda_mu(Mlo, Mhi, Slo, Shi)
-        lam = np.where(ok & np.isfinite(lam), lam, INF)
-        mu = np.where(ok & np.isfinite(mu), mu, -INF)
+        (Mlo, Mhi, Slo, Shi), lam, mu = _masked_ms(glo, ghi, n)
         dlo, dhi = self.steady.derivative(ylo, yhi)
         mlo, mhi = chain(jlo[:, :nn], jhi[:, :nn], dlo, dhi)  # (N, n², p)
         dMlo = mlo.reshape(N, n, n, p).transpose(0, 2, 1, 3)
