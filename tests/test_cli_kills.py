@@ -67,20 +67,30 @@ def _leftovers(directory: Path) -> list[str]:
 
 
 def _kill_at_random_points(
-    args: list[str], cwd: Path, duration: float, rng: random.Random, check_output
+    args: list[str],
+    cwd: Path,
+    duration: float,
+    rng: random.Random,
+    check_output,
+    wait_for_children: bool = False,
 ) -> dict[str, int]:
     """KILLS runs of ``args``, each killed with SIGKILL after a random delay in
-    [0, duration]; after each, the output is valid and no process of the run is alive."""
+    [0, duration] (the measured run time only spreads the kill points: no figure depends on
+    it); with ``wait_for_children`` the first run is killed once it has worker processes.
+    After each kill, the output is valid and no process of the run is alive."""
     figures = {"kills": 0, "orphans": 0, "corrupt": 0, "children_seen": 0}
     for _ in range(KILLS):
         proc = subprocess.Popen(
             [*_rnmpct(), *args], cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
         )
-        delay = rng.uniform(0.0, duration)
-        try:
-            proc.wait(timeout=delay)  # it may end by itself first: then nothing to kill
-        except subprocess.TimeoutExpired:
-            pass
+        if figures["kills"] == 0 and wait_for_children:
+            _wait_for_children(proc)  # one kill lands while workers run: by event, not time
+        else:
+            delay = rng.uniform(0.0, duration)
+            try:
+                proc.wait(timeout=delay)  # it may end by itself first: then nothing to kill
+            except subprocess.TimeoutExpired:
+                pass
         try:
             children = psutil.Process(proc.pid).children(recursive=True)
         except psutil.NoSuchProcess:
@@ -99,6 +109,19 @@ def _kill_at_random_points(
         except Exception:
             figures["corrupt"] += 1
     return figures
+
+
+def _wait_for_children(proc: subprocess.Popen) -> None:
+    """Return once ``proc`` has a child process (or has ended); polls, 300 s hang guard."""
+    for _ in range(30_000):
+        if proc.poll() is not None:
+            return
+        try:
+            if psutil.Process(proc.pid).children(recursive=True):
+                return
+        except psutil.NoSuchProcess:
+            return
+        time.sleep(0.01)
 
 
 def _running(p) -> bool:
@@ -134,7 +157,7 @@ def test_kills_of_design_and_simulate_leave_valid_files_no_orphans_no_leftovers(
     t_sim = _run([*sim, "-o", str(res)], tmp_path)
     read_results(res)
     simulate = _kill_at_random_points(
-        [*sim, "-o", str(res)], tmp_path, t_sim, rng, lambda: read_results(res)
+        [*sim, "-o", str(res)], tmp_path, t_sim, rng, lambda: read_results(res), True
     )
     _run([*sim, "-o", str(res)], tmp_path)
     assert _leftovers(tmp_path) == []
@@ -143,5 +166,5 @@ def test_kills_of_design_and_simulate_leave_valid_files_no_orphans_no_leftovers(
         assert figures["kills"] == KILLS
         assert figures["orphans"] == 0, figures
         assert figures["corrupt"] == 0, figures
-    assert simulate["children_seen"] > 0  # some kills did hit running workers
+    assert simulate["children_seen"] > 0  # the first kill waited for running workers
     print(f"\ndesign all: {design}\nsimulate: {simulate}")

@@ -7,7 +7,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import subprocess
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -110,13 +109,9 @@ def test_directional_search_identical_on_the_cluster(case, small_pieces) -> None
     rho = design.level.rho
     ro = rho_omega(rho, terminal_inflation(design))
     args = (fns, design.setpoints.polytope, math.sqrt(ro), rho / ro, 0.3, Budget(2500))
-    t0 = time.perf_counter()
     here, ok_here = _directional_bnb(*args)
-    t1 = time.perf_counter()
     recipe = TerminalRecipe.for_design(design)
     there, ok_there = _directional_bnb(*args, executor=remote, recipe=recipe)
-    t2 = time.perf_counter()
-    print(f"directional search (2500 boxes): here {t1 - t0:.1f} s, 2 workers {t2 - t1:.1f} s")
     assert here.n_boxes >= 2500 and here.unsettled > 0  # more than one round ran
     assert (here, ok_here) == (there, ok_there)
     # a remote executor needs the recipe of the functions
