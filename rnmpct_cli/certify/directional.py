@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, fields
 from typing import TypeVar
 
@@ -975,10 +974,7 @@ def _threaded(run: Callable[[int, int], R], spans: Sequence[tuple[int, int]]) ->
     one span. numpy releases the GIL in its array loops, so on the two-core reference
     machine the halves of a large batch run concurrently (≈ 1.6× faster); the results do
     not depend on the threads (each span is computed on its own)."""
-    if len(spans) > 1 and _THREADS > 1:
-        with ThreadPoolExecutor(max_workers=_THREADS) as ex:
-            return [f.result() for f in [ex.submit(run, a, b) for a, b in spans]]
-    return [run(a, b) for a, b in spans]
+    return LocalExecutor(threads=_THREADS).map(lambda _, ab: run(*ab), None, None, spans)
 
 
 @dataclass(frozen=True, eq=False)

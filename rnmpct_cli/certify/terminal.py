@@ -19,13 +19,13 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..design.types import Design, terminal_inflation
-from ..executor import MIN_PIECE, Executor, Recipe
+from ..executor import Executor, LocalExecutor, Recipe
 from ..model.plant import Plant
 from ..sets.ellipsoid import rho_omega as omega_level
 from ..sets.ellipsoid import support_widths
@@ -42,8 +42,8 @@ from .bnb import (
     outside_polytope,
 )
 from .directional import (
+    _THREADS,
     Level,
-    _threaded,
     ball_beta,
     parallel_box_bounds,
     split_vertices,
@@ -339,9 +339,8 @@ class _Directional:
 
     def _split_vertices(self, ch: _Item) -> tuple[FloatArray, FloatArray]:
         ex = self.executor
-        if ex is None or not ex.remote:
-            return _split_local(self, ch)
-        return _split_remote(self, ex, ch)
+        local = ex is None or not ex.remote
+        return _split_on(self, _LOCAL if local else ex, ch)
 
     def split(self, pool: _Item, _n: int) -> tuple[_Fresh, IntArray]:
         k = min(self.batch, len(pool))
@@ -353,6 +352,9 @@ class _Directional:
         return _Fresh(lo, hi, *two, vc, vh), order[k:]
 
 
+#: In this process the children's vertices are split in the threads of the box bounds.
+_LOCAL = LocalExecutor(threads=_THREADS)
+
 _SplitItem = tuple[FloatArray, FloatArray, IntArray, FloatArray, FloatArray, float]
 
 
@@ -362,19 +364,17 @@ def _split_piece(fns: TerminalIngredients, item: _SplitItem) -> tuple[FloatArray
     return split_vertices(fns, lo, hi, dim, vc, vh, s)
 
 
-def _split_spans(
-    d: _Directional,
-    ch: _Item,
-    spans: list[tuple[int, int]],
-    run: Callable[[list[_SplitItem]], list],
-) -> tuple[FloatArray, FloatArray]:
-    """:func:`split_vertices` of the boxes ``ch`` in ``spans`` (``run`` maps the pieces, in
-    order), put back in its order (all lower halves, then all upper halves); each box is
-    evaluated on its own, so the result does not depend on the spans."""
+def _split_on(d: _Directional, executor: Executor, ch: _Item) -> tuple[FloatArray, FloatArray]:
+    """:func:`split_vertices` of the boxes ``ch`` in ``executor.pieces`` spans on
+    ``executor``, put back in its order (all lower halves, then all upper halves); each box
+    is evaluated on its own, so the result does not depend on the spans or the executor."""
+    N = len(ch)
+    cuts = np.linspace(0, N, executor.pieces(N) + 1).astype(int)
+    spans = list(itertools.pairwise(int(c) for c in cuts))
     items = [
         (ch.lo[a:b], ch.hi[a:b], ch.dim[a:b], ch.vc[a:b], ch.vh[a:b], d.lv.s) for a, b in spans
     ]
-    res = run(items)
+    res = executor.map(_split_piece, d.lv.fns, d.recipe, items)
     halves = [(b - a, r) for (a, b), r in zip(spans, res, strict=True)]
     out = []
     for j in range(2):  # c, h
@@ -382,32 +382,6 @@ def _split_spans(
         high = [r[j][m:] for m, r in halves]
         out.append(np.vstack(low + high))
     return out[0], out[1]
-
-
-def _split_remote(d: _Directional, executor: Executor, ch: _Item) -> tuple[FloatArray, FloatArray]:
-    """:func:`split_vertices` of the boxes ``ch`` in spans on a remote executor."""
-    N = len(ch)
-    cuts = np.linspace(0, N, executor.pieces(N) + 1).astype(int)
-    spans = list(itertools.pairwise(int(c) for c in cuts))
-    return _split_spans(
-        d, ch, spans, lambda items: executor.map(_split_piece, d.lv.fns, d.recipe, items)
-    )
-
-
-def _split_local(d: _Directional, ch: _Item) -> tuple[FloatArray, FloatArray]:
-    """:func:`split_vertices` of the boxes ``ch`` in this process: in two halves on the
-    threads of :func:`~.directional._threaded` when the batch is large (the interval tapes
-    release the GIL), else at once."""
-    N = len(ch)
-    spans = [(0, N // 2), (N // 2, N)] if N >= 2 * MIN_PIECE else [(0, N)]
-    fns = d.lv.fns
-
-    def run(items: list[_SplitItem]) -> list:
-        return _threaded(
-            lambda a, b: _split_piece(fns, items[a]), [(i, i + 1) for i in range(len(items))]
-        )
-
-    return _split_spans(d, ch, spans, run)
 
 
 def _directional_bnb(
