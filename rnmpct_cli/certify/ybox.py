@@ -251,30 +251,37 @@ class WeightFrames:
     for F quadratic forms ``W`` (F = 2: the decrease, ``W = S(y)``; the invariance,
     ``W = κ²I − M(y)ᵀM(y) = κ²I − C + S(y)``).
 
-    For a symmetric float matrix Z (about ``W_c^{-1/2}``, ``W_c`` the midpoint of ``[W]``)
-    and ``τ = ‖Z^{-1}ξ‖``: ``ξᵀW(y)ξ ≥ γ τ²`` on the box (``γ ≤ λ_min([Z W Z])``) and
-    ``τ ≥ ν ‖ξ‖`` (``ν ≤ 1/‖Z‖₂``); then ``|2ξᵀMᵀê| = 2|(Z^{-1}ξ)ᵀ(Z Mᵀ ê)| ≤ 2τ b ‖ξ‖²``
-    with ``b`` of :func:`box_remainders`.
+    For a float matrix X (rows about ``λ_k^{-1/2} v_kᵀ`` for the eigenpairs of ``W_c``, the
+    midpoint of ``[W]``) and ``ζ = X^{-T}ξ``: ``ξᵀW(y)ξ = ζᵀ(XWXᵀ)ζ ≥ γ‖ζ‖²`` on the box
+    (``γ ≤ λ_min([X W Xᵀ])``), ``‖ζ‖ ≥ ν‖ξ‖`` (``ν ≤ 1/‖X‖₂``) and
+    ``‖ξ‖² = ζᵀXXᵀζ ≤ Σ_k d_k ζ_k²`` (``diag(d) ⪰ XXᵀ``); then
+    ``2ξᵀMᵀê = 2ζᵀ(X Mᵀ ê)``, bounded with ``b`` of :func:`box_remainders` as a whole
+    (Cauchy–Schwarz, :func:`weighted_margin`) or component by component
+    (:func:`componentwise_margin`).
 
     Attributes
     ----------
     Z : numpy.ndarray
-        Shape (N, F, n, n): the (exactly symmetric) weight matrices.
+        Shape (N, F, n, n): the weight matrices X.
     gamma : numpy.ndarray
         Shape (N, F): ``γ`` (``≤ 0``: the frame bounds nothing).
     nu : numpy.ndarray
         Shape (N, F): ``ν``.
+    d : numpy.ndarray
+        Shape (N, F, n): ``diag(d) ⪰ XXᵀ`` (``inf`` where unknown).
     """
 
     Z: FloatArray
     gamma: FloatArray
     nu: FloatArray
+    d: FloatArray
 
 
 def weight_frames(mat: YBoxData, C: FloatArray, kappa2: float) -> WeightFrames:
     """The frames of the decrease (``W = S``) and of the invariance at ``κ²``
     (``W = κ²I − C + S``, since ``MᵀM = C − S``) from the interval matrices ``[S]`` of the
-    y-boxes; ``γ = λ_min(mid [ZWZ]) − ‖rad [ZWZ]‖₂`` (Weyl) rounded down.
+    y-boxes; ``γ = λ_min(mid [XWXᵀ]) − ‖rad [XWXᵀ]‖₂`` (Weyl) rounded down, ``d`` from the
+    enclosure of ``XXᵀ`` by diagonal dominance (``d_k ≥ (XXᵀ)_kk + Σ_{j≠k} |(XXᵀ)_kj|``).
 
     Parameters
     ----------
@@ -297,6 +304,8 @@ def weight_frames(mat: YBoxData, C: FloatArray, kappa2: float) -> WeightFrames:
     Z = np.zeros((N, 2, n, n))
     gamma = np.full((N, 2), -INF)
     nu = np.zeros((N, 2))
+    d = np.full((N, 2, n), INF)
+    off = ~np.eye(n, dtype=bool)
     for f, (wlo, whi) in enumerate(((Slo, Shi), (down(Slo + Elo), up(Shi + Ehi)))):
         finite = np.isfinite(wlo).all(axis=(1, 2)) & np.isfinite(whi).all(axis=(1, 2))
         wc, _ = mid_rad(
@@ -306,16 +315,20 @@ def weight_frames(mat: YBoxData, C: FloatArray, kappa2: float) -> WeightFrames:
         ev, V = np.linalg.eigh(wc)
         scale = np.maximum(np.abs(ev).max(axis=1, keepdims=True), 1e-300)
         ev = np.maximum(ev, 1e-6 * scale)
-        z = np.einsum("bij,bj,bkj->bik", V, ev**-0.5, V)
-        z = 0.5 * (z + np.swapaxes(z, 1, 2))
-        xlo, xhi = cmatmul(z, wlo, whi)  # Z W
-        ylo, yhi = cmatmul(z, np.swapaxes(xlo, 1, 2), np.swapaxes(xhi, 1, 2))  # Z (W Z)
+        x = np.swapaxes(V * ev[:, None, :] ** -0.5, 1, 2)  # rows λ_k^{-1/2} v_kᵀ
+        xt = np.swapaxes(x, 1, 2)
+        xlo, xhi = cmatmul(x, wlo, whi)  # X W
+        ylo, yhi = cmatmul(x, np.swapaxes(xlo, 1, 2), np.swapaxes(xhi, 1, 2))  # X (W Xᵀ)
         yc, yr = mid_rad(ylo, yhi)
         g = down(lam_min_dn(yc) - norm2_up(yr))
-        Z[:, f] = z
+        glo, ghi = cmatmul(x, xt, xt)  # X Xᵀ
+        gmag = np.maximum(np.abs(glo), np.abs(ghi))
+        dk = up(np.diagonal(ghi, axis1=1, axis2=2) + sum_up(np.where(off, gmag, 0.0), axis=2))
+        Z[:, f] = x
         gamma[:, f] = np.where(finite & np.isfinite(g), g, -INF)
-        nu[:, f] = np.where(finite, down(1.0 / norm2_up(z)), 0.0)
-    return WeightFrames(Z, gamma, nu)
+        nu[:, f] = np.where(finite, down(1.0 / norm2_up(x)), 0.0)
+        d[:, f] = np.where((finite & np.isfinite(dk).all(axis=1))[:, None], dk, INF)
+    return WeightFrames(Z, gamma, nu, d)
 
 
 @dataclass(frozen=True, eq=False)
@@ -327,12 +340,16 @@ class Remainders:
     beta : numpy.ndarray
         Shape (N,): ``‖ê(y, ξ)‖ ≤ ½ β ‖ξ‖²``.
     b : numpy.ndarray
-        Shape (N, F): ``‖Z_f M(y)ᵀ ê(y, ξ)‖ ≤ b_f ‖ξ‖²`` for the frames of
+        Shape (N, F): ``‖X_f M(y)ᵀ ê(y, ξ)‖ ≤ b_f ‖ξ‖²`` for the frames of
         :class:`WeightFrames` (F = 0 without frames).
+    bvec : numpy.ndarray
+        Shape (N, F, n): ``|(X_f M(y)ᵀ ê(y, ξ))_k| ≤ bvec_fk ‖ξ‖²`` (``‖bvec_f‖ ≤`` a
+        rounding above ``b_f``).
     """
 
     beta: FloatArray
     b: FloatArray
+    bvec: FloatArray
 
 
 def box_remainders(
@@ -390,6 +407,7 @@ def box_remainders(
     F = 0 if frames is None else frames.Z.shape[1]
     beta = np.zeros(N)
     bw = np.zeros((N, F))
+    bv = np.zeros((N, F, n))
     sig_x, sig_u = support_widths(fns.K, fns.P)
     step = _batch_size(n, m)
     NZ: list[tuple[FloatArray, FloatArray]] = []
@@ -417,10 +435,13 @@ def box_remainders(
             lam = form_bounds(*_xi_hessians(fns, Bv, s))
             beta[a:b] = up(beta[a:b] + up(w * _norm_up(lam)))
             for f, (Nc, Nr) in enumerate(NZ):
-                tk = _norm_up(form_bounds(*_contracted(Nc[a:b], Nr[a:b], *Bv)))
-                bw[a:b, f] = up(bw[a:b, f] + up(0.5 * w * tk))
+                lam_t = form_bounds(*_contracted(Nc[a:b], Nr[a:b], *Bv))
+                bw[a:b, f] = up(bw[a:b, f] + up(0.5 * w * _norm_up(lam_t)))
+                bv[a:b, f] = up(bv[a:b, f] + up(0.5 * w * lam_t))
     beta = np.where(np.isnan(beta), INF, beta)
-    return Remainders(beta, np.where(np.isnan(bw), INF, bw))
+    return Remainders(
+        beta, np.where(np.isnan(bw), INF, bw), np.where(np.isnan(bv), INF, bv)
+    )
 
 
 def _hessian_enclosure(
@@ -505,6 +526,79 @@ def weighted_margin(
         out = down(lead - up(cross + quad))
         valid = (gamma > 0) & (b <= down(gamma * nu)) & np.isfinite(b) & np.isfinite(beta)
     return np.where(valid & ~np.isnan(out), out, -INF)
+
+
+#: bisection steps of the Lagrange multiplier in :func:`componentwise_margin` (any
+#: multiplier gives a sound bound; these only make it close to the best)
+TRS_STEPS = 60
+
+
+def componentwise_margin(
+    gamma: FloatArray, d: FloatArray, bvec: FloatArray, beta: FloatArray
+) -> FloatArray:
+    """``m = −U − ¼β²`` rounded down, with the cross term bounded component by component.
+
+    With ``ζ = X^{-T}ξ`` (:class:`WeightFrames`), ``ξᵀWξ ≥ γ‖ζ‖²``,
+    ``|2ξᵀMᵀê| = |2ζᵀ(XMᵀê)| ≤ 2‖ξ‖² Σ_k bvec_k |ζ_k|`` and ``‖ê‖ ≤ ½β‖ξ‖²``; for
+    ``r = ‖ξ‖ ≤ 1`` and ``ζ = r x`` (so ``xᵀXXᵀx = 1``, hence ``Σ_k d_k x_k² ≥ 1``)
+    ``(−ξᵀWξ + 2ξᵀMᵀê + ‖ê‖²)/r² ≤ h(x) + ¼β²`` with ``h(x) = −γ‖x‖² + 2 bvecᵀ|x|``
+    (``bvec ≥ 0``: r = 1 is the worst). With ``y_k = √d_k x_k``, ``a_k = γ/d_k`` and
+    ``c_k = bvec_k/√d_k``: ``h = −Σ a_k y_k² + 2 Σ c_k |y_k|`` over ``‖y‖ ≥ 1``, and for any
+    multiplier ``θ ∈ (−min a, 0]`` (``θ(‖y‖² − 1) ≥ 0`` there)
+    ``h ≤ θ + Σ_k c_k²/(a_k + θ) = U`` (each term maximised on its own; the bound of a
+    trust-region problem, exact at the best θ, found by bisection). With a single
+    nonzero ``bvec_k`` this is :func:`weighted_margin`; otherwise it is tighter, since the
+    weak directions of W (small ``ζ_k``) only meet their own components of ``XMᵀê``.
+
+    Parameters
+    ----------
+    gamma : numpy.ndarray
+        Shape (N,): ``γ`` of one frame.
+    d : numpy.ndarray
+        Shape (N, n): ``diag(d) ⪰ XXᵀ``.
+    bvec : numpy.ndarray
+        Shape (N, n): the component bounds of :class:`Remainders`.
+    beta : numpy.ndarray
+        Shape (N,): ``β_b``.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (N,); ``-inf`` where unknown (``γ ≤ 0`` or a bound not finite).
+    """
+    N = gamma.shape[0]
+    if N == 0:
+        return np.zeros(0)
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        valid = (
+            (gamma > 0)
+            & np.isfinite(gamma)
+            & np.isfinite(d).all(axis=1)
+            & (d > 0).all(axis=1)
+            & np.isfinite(bvec).all(axis=1)
+            & np.isfinite(beta)
+        )
+        g0 = np.where(valid, gamma, 1.0)[:, None]
+        d0 = np.where(valid[:, None], d, 1.0)
+        b0 = np.where(valid[:, None], bvec, 0.0)
+        a = down(g0 / d0)  # ≤ γ/d_k
+        c2 = up(up(b0 * b0) / d0)  # ≥ bvec_k²/d_k
+        amin = a.min(axis=1)
+        # the best θ: Σ c²/(a + θ)² = 1 on (−min a, 0] (decreasing in θ), by bisection
+        lo, hi = -amin, np.zeros(N)
+        at0 = np.sum(c2 / (a * a), axis=1) >= 1.0  # decreasing on all of it
+        for _ in range(TRS_STEPS):
+            th = 0.5 * (lo + hi)
+            big = np.sum(c2 / (a + th[:, None]) ** 2, axis=1) > 1.0
+            lo, hi = np.where(big, th, lo), np.where(big, hi, th)
+        th = np.where(at0, 0.0, hi)
+        den = down(a + th[:, None])
+        ok = valid & (den > 0).all(axis=1)
+        terms = up(c2 / np.where(den > 0, den, 1.0))
+        U = up(th + sum_up(terms, axis=1))
+        quad = up(0.25 * up(beta * beta))
+        out = down(-U - quad)
+    return np.where(ok & ~np.isnan(out), out, -INF)
 
 
 def invariance_bound(lam: FloatArray, beta: FloatArray) -> FloatArray:
@@ -597,11 +691,17 @@ def _combine(
     """``c_b``, ``m_b`` (N,) each: the better of the triangle-inequality and the
     sign-keeping bounds (:func:`ybox_bounds`)."""
     c = invariance_bound(mat.lam, rem.beta)
-    m_inv = weighted_margin(fr.gamma[:, 1], fr.nu[:, 1], rem.b[:, 1], rem.beta)
+    m_inv = np.maximum(
+        weighted_margin(fr.gamma[:, 1], fr.nu[:, 1], rem.b[:, 1], rem.beta),
+        componentwise_margin(fr.gamma[:, 1], fr.d[:, 1], rem.bvec[:, 1], rem.beta),
+    )
     with np.errstate(invalid="ignore"):
         c_new = np.where(np.isfinite(m_inv), np.maximum(up(kappa2 - m_inv), 0.0), INF)
     d = decrease_bound(mat.lam, mat.mu, rem.beta)
-    m_dec = weighted_margin(fr.gamma[:, 0], fr.nu[:, 0], rem.b[:, 0], rem.beta)
+    m_dec = np.maximum(
+        weighted_margin(fr.gamma[:, 0], fr.nu[:, 0], rem.b[:, 0], rem.beta),
+        componentwise_margin(fr.gamma[:, 0], fr.d[:, 0], rem.bvec[:, 0], rem.beta),
+    )
     return np.minimum(c, c_new), np.maximum(d, m_dec)
 
 

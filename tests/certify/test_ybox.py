@@ -175,16 +175,19 @@ def test_sign_keeping_bounds_are_above_the_sampled_values(which, request):
         Mte = np.einsum("nij,ni->nj", M, e)  # Mᵀ ê
         W = (S, k2 * np.eye(n)[None] - np.transpose(M, (0, 2, 1)) @ M)
         for f in range(2):
-            Z = fr.Z[b, f]
-            assert np.allclose(Z, Z.T, rtol=0, atol=0)
-            assert fr.nu[b, f] <= 1.0 / np.linalg.norm(Z, 2)
+            X = fr.Z[b, f]
+            assert fr.nu[b, f] <= 1.0 / np.linalg.norm(X, 2)
+            zi = np.linalg.solve(X.T, xi.T).T  # ζ = X⁻ᵀξ
+            # ‖ξ‖² = ζᵀXXᵀζ ≤ Σ d_k ζ_k²
+            assert (r2 <= np.sum(fr.d[b, f] * zi * zi, axis=1) * (1 + 1e-12)).all()
             if fr.gamma[b, f] > 0:
-                zi = np.linalg.solve(Z, xi.T).T  # Z⁻¹ξ
                 quad = np.einsum("ni,nij,nj->n", xi, W[f], xi)
                 assert (quad >= fr.gamma[b, f] * np.sum(zi * zi, axis=1) - 1e-12).all()
                 gammas += 1
             for rem in rems:
-                assert (np.linalg.norm(Mte @ Z.T, axis=1) / r2).max() <= rem.b[b, f]
+                xme = Mte @ X.T  # X Mᵀ ê
+                assert (np.linalg.norm(xme, axis=1) / r2).max() <= rem.b[b, f]
+                assert (np.abs(xme) / r2[:, None] <= rem.bvec[b, f]).all()
         for rem in rems:
             assert (np.linalg.norm(e, axis=1) / r2).max() <= 0.5 * rem.beta[b]
         C = fns.C
