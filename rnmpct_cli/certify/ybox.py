@@ -439,9 +439,7 @@ def box_remainders(
                 bw[a:b, f] = up(bw[a:b, f] + up(0.5 * w * _norm_up(lam_t)))
                 bv[a:b, f] = up(bv[a:b, f] + up(0.5 * w * lam_t))
     beta = np.where(np.isnan(beta), INF, beta)
-    return Remainders(
-        beta, np.where(np.isnan(bw), INF, bw), np.where(np.isnan(bv), INF, bv)
-    )
+    return Remainders(beta, np.where(np.isnan(bw), INF, bw), np.where(np.isnan(bv), INF, bv))
 
 
 def _hessian_enclosure(

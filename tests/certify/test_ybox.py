@@ -19,11 +19,13 @@ from rnmpct_cli.certify.ybox import (
     TerminalMethod,
     box_betas,
     box_remainders,
+    componentwise_margin,
     decrease_bound,
     directional_affordable,
     form_bounds,
     invariance_bound,
     weight_frames,
+    weighted_margin,
     ybox_bounds,
     ybox_memory_bytes,
     ybox_search,
@@ -220,6 +222,40 @@ def test_form_bounds_against_sampled_symmetric_matrices():
     # a non-finite entry bounds nothing
     r[0, 0, 0, 0] = np.inf
     assert np.isinf(form_bounds(c, r)[0, 0])
+
+
+def test_componentwise_margin_against_brute_force():
+    """``−m ≥ max h(x) + ¼β²`` over ``Σ d_k x_k² ≥ 1`` (``h = −γ‖x‖² + 2 bᵀ|x|``) on random
+    instances, sampled densely on and beyond the ellipsoid in 3 dimensions: the bound holds,
+    is close to the sampled maximum (the multiplier is near the best), and is no worse than
+    the Cauchy–Schwarz margin of the same data (``ν² = 1/max d``, ``b = ‖bvec‖``)."""
+    rng = np.random.default_rng(RNG_SEED)
+    N, n = 40, 3
+    gamma = rng.uniform(0.5, 1.5, N)
+    d = 1.0 / rng.uniform(0.02, 1.0, (N, n))
+    bvec = rng.uniform(0.0, 0.1, (N, n)) * (rng.random((N, n)) < 0.8)
+    beta = rng.uniform(0.0, 0.2, N)
+    m = componentwise_margin(gamma, d, bvec, beta)
+    u = rng.standard_normal((200_000, n))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    scale = np.where(np.arange(u.shape[0]) % 4 == 0, 1.0 + 2.0 * rng.random(u.shape[0]), 1.0)
+    close = 0
+    for i in range(N):
+        x = u / np.sqrt(np.sum(d[i] * u * u, axis=1))[:, None] * scale[:, None]
+        h = -gamma[i] * np.sum(x * x, axis=1) + 2.0 * np.abs(x) @ bvec[i]
+        worst = h.max() + 0.25 * beta[i] ** 2
+        assert worst <= -m[i]
+        close += bool(-m[i] - worst <= 1e-3 * (1.0 + abs(worst)))
+        nu = np.array([1.0 / math.sqrt(d[i].max())])
+        b = np.array([np.linalg.norm(bvec[i])])
+        old = weighted_margin(gamma[i : i + 1], nu, b, beta[i : i + 1])[0]
+        assert m[i] >= old - 1e-12 * (1.0 + abs(old))
+    assert close >= N - 2
+    # unknown inputs bound nothing
+    bad = componentwise_margin(
+        np.array([-1.0, 1.0]), np.ones((2, n)), np.array([[0.1] * n, [np.inf] * n]), np.ones(2)
+    )
+    assert np.all(bad == -np.inf)
 
 
 def test_too_large_or_too_small_rho_is_not_certified(cascade6, cascade6_reuse):
