@@ -104,6 +104,10 @@ YBOX_MAX_BOXES = 2048
 #: pieces of the segment [0, ξ] in the remainder bound (:func:`box_betas`)
 SEGMENTS = 8
 
+#: pieces of the segment for the y-boxes that fail with :data:`SEGMENTS` (bounded again,
+#: before they are bisected: a fixed rule, the same on every machine)
+FINE_SEGMENTS = 32
+
 #: bytes of the work arrays of one batch of :func:`box_betas` at most
 BATCH_BYTES = 256 * 2**20
 
@@ -651,11 +655,12 @@ def ybox_bounds(
     yhi: FloatArray,
     s: float,
     kappa2: float,
+    segments: int = SEGMENTS,
 ) -> tuple[FloatArray, FloatArray]:
     """The bounds of one round of the y-box search: ``c_b ≥ max ‖v‖²`` and the decrease
-    margin ``m_b`` on each box, each the better of the triangle-inequality bounds
+    margin ``m_b`` on each box, each the best of the triangle-inequality bounds
     (:func:`invariance_bound`, :func:`decrease_bound`) and the sign-keeping ones of the
-    frames (:func:`weight_frames`, :func:`weighted_margin`).
+    frames (:func:`weight_frames`; :func:`weighted_margin`, :func:`componentwise_margin`).
 
     Invariance: with ``W = κ²I − MᵀM`` and ``m_inv`` its weighted margin,
     ``‖v‖² = κ²r² − ξᵀWξ + 2ξᵀMᵀê + ‖ê‖² ≤ r²(κ² − m_inv) ≤ max(κ² − m_inv, 0)``.
@@ -671,6 +676,8 @@ def ybox_bounds(
         ``√ρ_Ω``.
     kappa2 : float
         ``κ² = ρ/ρ_Ω``.
+    segments : int
+        Pieces of the segment ``[0, ξ]`` (:func:`box_remainders`).
 
     Returns
     -------
@@ -679,7 +686,7 @@ def ybox_bounds(
     """
     mat = fns.matrices(ylo, yhi)
     fr = weight_frames(mat, fns.C, kappa2)
-    rem = box_remainders(fns, ylo, yhi, s, mat=mat, frames=fr)
+    rem = box_remainders(fns, ylo, yhi, s, mat=mat, frames=fr, segments=segments)
     return _combine(mat, fr, rem, kappa2)
 
 
@@ -809,7 +816,12 @@ def ybox_search(
     scale = np.maximum(V.max(axis=0) - V.min(axis=0), 1e-300)
 
     def evaluate(lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray]:
-        return ybox_bounds(fns, lo, hi, s, kappa2)
+        c, d = ybox_bounds(fns, lo, hi, s, kappa2)
+        again = ~((c <= thr_c) & (d >= REL_SAFETY))
+        if again.any():  # the failing boxes once more with finer pieces (both bounds sound)
+            c2, d2 = ybox_bounds(fns, lo[again], hi[again], s, kappa2, FINE_SEGMENTS)
+            c[again], d[again] = np.minimum(c[again], c2), np.maximum(d[again], d2)
+        return c, d
 
     def bound(bx: Boxes) -> _YItem:
         c, d = evaluate(bx.lo, bx.hi)
