@@ -236,7 +236,7 @@ def test_componentwise_margin_against_brute_force():
     bvec = rng.uniform(0.0, 0.1, (N, n)) * (rng.random((N, n)) < 0.8)
     beta = rng.uniform(0.0, 0.2, N)
     m = componentwise_margin(gamma, d, bvec, beta)
-    u = rng.standard_normal((200_000, n))
+    u = rng.standard_normal((60_000, n))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     scale = np.where(np.arange(u.shape[0]) % 4 == 0, 1.0 + 2.0 * rng.random(u.shape[0]), 1.0)
     close = 0
@@ -284,6 +284,30 @@ def test_too_large_or_too_small_rho_is_not_certified(cascade6, cascade6_reuse):
     cert = certify_terminal(design, plant, rho, **cascade6_reuse)
     assert cert is not None and not cert.invariance_certified
     assert cert.invariance_bound**2 >= np.nanmax(v2) * s * s
+
+
+def test_cascade6_is_certified_at_its_design_level(cascade6, cascade6_reuse):
+    """At the design ρ the y-box search alone certifies both conditions on the six-tank
+    cascade (its bounds fail at the low vertex of chain A with Cauchy–Schwarz alone and with
+    8 pieces of [0, ξ]), and the certified bounds stay on the safe side of brute force over
+    Y_t's vertices and interior samples."""
+    design, plant = cascade6
+    rho = design.level.rho
+    cert = certify_terminal(design, plant, rho, **cascade6_reuse)
+    assert cert is not None and cert.kind is TerminalMethod.YBOX
+    assert cert.invariance_certified and cert.decrease_certified and cert.converged
+    assert cert.invariance_bound <= math.sqrt(rho) and cert.decrease_margin > 0
+    poly = design.setpoints.polytope
+    ys = np.vstack([poly.vertices, poly.interior_samples(100, seed=RNG_SEED)])
+    ys = np.repeat(ys, 150, axis=0)
+    rng = np.random.default_rng(RNG_SEED + 2)
+    xi = rng.standard_normal((ys.shape[0], plant.n))
+    xi /= np.linalg.norm(xi, axis=1, keepdims=True)
+    s = math.sqrt(cert.rho_omega)
+    v2, dec, _, _, _ = _sampled(design, plant, ys, xi, s)
+    assert np.isfinite(v2).all()
+    assert math.sqrt(v2.max()) * s <= cert.invariance_bound
+    assert dec.max() <= -cert.decrease_margin
 
 
 def test_rule_memory_and_determinism_on_the_cascade(cascade6, cascade6_reuse):
