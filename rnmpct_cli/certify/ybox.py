@@ -815,30 +815,29 @@ def ybox_search(
     V = poly.vertices
     scale = np.maximum(V.max(axis=0) - V.min(axis=0), 1e-300)
 
-    def evaluate(lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray]:
-        c, d = ybox_bounds(fns, lo, hi, s, kappa2)
-        again = ~((c <= thr_c) & (d >= REL_SAFETY))
-        if again.any():  # the failing boxes once more with finer pieces (both bounds sound)
-            c2, d2 = ybox_bounds(fns, lo[again], hi[again], s, kappa2, FINE_SEGMENTS)
-            c[again], d[again] = np.minimum(c[again], c2), np.maximum(d[again], d2)
-        return c, d
-
     def bound(bx: Boxes) -> _YItem:
-        c, d = evaluate(bx.lo, bx.hi)
-        ok_c, ok_d = c <= thr_c, d >= REL_SAFETY
-        ok = ok_c & ok_d
+        c, d = ybox_bounds(fns, bx.lo, bx.hi, s, kappa2)
         width = (bx.hi - bx.lo) / scale
         can_split = (width.max(axis=1) > 1e-9) & (0.5 * (bx.lo + bx.hi) > bx.lo).any(axis=1)
         if not bisect_boxes:
-            can_split = np.zeros_like(ok)
-        open_c, open_d = ~ok_c & ~can_split, ~ok_d & ~can_split
-        bad = ~ok & can_split
+            can_split = np.zeros(c.shape, dtype=bool)
+        fail_c, fail_d = c > thr_c, d < REL_SAFETY
+        # a failing box whose centre point fails too is left open (y-bisection cannot
+        # settle it); the other failing boxes are bounded once more with finer pieces
+        cen_c, cen_d = np.zeros_like(fail_c), np.zeros_like(fail_d)
+        bad = (fail_c | fail_d) & can_split
         if bad.any():
             yc = 0.5 * (bx.lo[bad] + bx.hi[bad])
-            cc, dc = evaluate(yc, yc)
-            idx = np.flatnonzero(bad)
-            open_c[idx] |= ~ok_c[bad] & (cc > thr_c)
-            open_d[idx] |= ~ok_d[bad] & (dc < REL_SAFETY)
+            cc, dc = ybox_bounds(fns, yc, yc, s, kappa2)
+            cen_c[bad], cen_d[bad] = fail_c[bad] & (cc > thr_c), fail_d[bad] & (dc < REL_SAFETY)
+        again = (fail_c & ~cen_c) | (fail_d & ~cen_d)
+        if again.any():  # both bounds are sound: each box keeps the better
+            c2, d2 = ybox_bounds(fns, bx.lo[again], bx.hi[again], s, kappa2, FINE_SEGMENTS)
+            c[again], d[again] = np.minimum(c[again], c2), np.maximum(d[again], d2)
+        ok_c, ok_d = c <= thr_c, d >= REL_SAFETY
+        ok = ok_c & ok_d
+        open_c = ~ok_c & (~can_split | cen_c)
+        open_d = ~ok_d & (~can_split | cen_d)
         return _YItem(bx.lo, bx.hi, c, d, ok, open_c | open_d, open_c, open_d)
 
     def stop(it: _YItem) -> bool:
