@@ -27,20 +27,25 @@ those of the box, not the worst over Y_t. They ignore that ``ê`` is nearly orth
 ``Mξ`` where ``‖Mξ‖`` is largest; the sign-keeping bound (:func:`ybox_bounds`) does not:
 both conditions read ``−ξᵀWξ + 2ξᵀMᵀê + ‖ê‖² ≤ −m r²`` (``W = S`` for the decrease;
 ``W = κ²I − MᵀM = κ²I − C + S`` for the invariance, then ``‖v‖² ≤ r²(κ² − m)``), and with a
-weight ``Z ≈ W_c^{-1/2}`` (:func:`weight_frames`), ``τ = ‖Z^{-1}ξ‖``, Cauchy–Schwarz in the
-W-metric ``|2ξᵀMᵀê| ≤ 2τ‖ZMᵀê‖`` bounds the cross term by ``b`` (:func:`box_remainders`,
-the contraction of the interval Hessians with ``[ZMᵀ]``) instead of ``‖M‖ ‖ê‖``
-(:func:`weighted_margin`). Each box takes the better bound for each condition. A branch
-and bound over y-boxes only bisects the boxes whose bounds fail; a box whose bounds fail at
-its centre point too (the limit of y-bisection) is left open at once (only a split of ξ,
-the directional certificate, could settle it). Every operation is outward rounded
-(:mod:`.rounding`).
+weight ``X`` (rows about ``λ_k^{-1/2} v_kᵀ`` for the eigenpairs of ``W_c``,
+:func:`weight_frames`) and ``ζ = X^{-T}ξ``, ``2ξᵀMᵀê = 2ζᵀ(XMᵀê)`` is bounded either by
+Cauchy–Schwarz, ``2‖ζ‖‖XMᵀê‖ ≤ 2‖ζ‖ b r²`` (:func:`weighted_margin`), or component by
+component, ``2 r² Σ_k b_k |ζ_k|`` with the bound of a trust-region problem
+(:func:`componentwise_margin`: the weak directions of W meet only their own components),
+``b`` and ``b_k`` from the contraction of the interval Hessians with ``[XMᵀ]``
+(:func:`box_remainders`), instead of ``‖M‖ ‖ê‖``. Each box takes the best bound for each
+condition. A branch and bound over y-boxes only bisects the boxes whose bounds fail; a box
+whose bounds fail at its centre point too (the limit of y-bisection) is left open at once
+(only a split of ξ, the directional certificate, could settle it); the other failing boxes
+are bounded once more with :data:`FINE_SEGMENTS` pieces of ``[0, ξ]`` before they are
+bisected. Every operation is outward rounded (:mod:`.rounding`).
 
-Cost per y-box: :data:`SEGMENTS` interval evaluations of the ``n³`` Hessian entries over an
-``(n+m)``-box, as many times ``3n`` symmetric eigenvalue problems of size n and two
-``O(n⁴)`` contractions, and the interval matrices of ``M``, ``S`` (``2n²`` entries, ``2^p``
-corners): ``O(n⁴ + 2^p n³)`` flops and ``O(n³)`` memory per box, in batches of at most
-:data:`BATCH_BYTES`; the search keeps ``O(p)`` numbers per box (:func:`ybox_memory_bytes`).
+Cost per y-box: :data:`SEGMENTS` (:data:`FINE_SEGMENTS` more for a failing box whose centre
+passes) interval evaluations of the ``n³`` Hessian entries over an ``(n+m)``-box, as many
+times ``3n`` symmetric eigenvalue problems of size n and two ``O(n⁴)`` contractions, and the
+interval matrices of ``M``, ``S`` (``2n²`` entries, ``2^p`` corners): ``O(n⁴ + 2^p n³)``
+flops and ``O(n³)`` memory per box, in batches of at most :data:`BATCH_BYTES`; the search
+keeps ``O(p)`` numbers per box (:func:`ybox_memory_bytes`).
 """
 
 from __future__ import annotations
