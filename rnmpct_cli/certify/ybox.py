@@ -113,6 +113,10 @@ SEGMENTS = 8
 #: before they are bisected: a fixed rule, the same on every machine)
 FINE_SEGMENTS = 32
 
+#: ... and only when both their bounds miss by at most this share of ``κ²`` (finer pieces
+#: gain about 1 % of ``κ²`` on the cascades: a box further off is bisected at once)
+FINE_GAP = 0.05
+
 #: bytes of the work arrays of one batch of :func:`box_betas` at most
 BATCH_BYTES = 256 * 2**20
 
@@ -835,7 +839,8 @@ def ybox_search(
             yc = 0.5 * (bx.lo[bad] + bx.hi[bad])
             cc, dc = ybox_bounds(fns, yc, yc, s, kappa2)
             cen_c[bad], cen_d[bad] = fail_c[bad] & (cc > thr_c), fail_d[bad] & (dc < REL_SAFETY)
-        again = (fail_c & ~cen_c) | (fail_d & ~cen_d)
+        near = (c <= kappa2 * (1.0 + FINE_GAP)) & (d >= -FINE_GAP * kappa2)
+        again = ((fail_c & ~cen_c) | (fail_d & ~cen_d)) & near
         if again.any():  # both bounds are sound: each box keeps the better
             c2, d2 = ybox_bounds(fns, bx.lo[again], bx.hi[again], s, kappa2, FINE_SEGMENTS)
             c[again], d[again] = np.minimum(c[again], c2), np.maximum(d[again], d2)
