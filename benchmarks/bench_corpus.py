@@ -15,10 +15,12 @@ separate invocations; ``--doc`` is then rendered from every row in the results f
 hand-written findings after the marker :data:`FINDINGS` are kept).
 Seconds are wall time of this run on this machine (``uptime`` load recorded).
 
-``--modes`` names the constructions of the tube gain (``design.terminal.tube_gain``: plain,
-lp, auto) whose capacity s* is measured besides the spec's own (the row's main s*); the doc
-gets a table of s* by construction and the ratios against ``plain`` with their median
-(issue 9, item 6). ``--modes-only`` measures only those (keeping the rest of a stored row).
+``--modes`` names the constructions (:data:`CONSTRUCTIONS`: the tube gain
+``design.terminal.tube_gain`` and the retry after a failed Ass. 7.5
+``design.invariance_retry``) whose capacity s* is measured besides the spec's own (the
+row's main s*); the doc gets a table of s* by construction and the ratios against ``plain``
+with their median (issue 9, item 6). ``--modes-only`` measures only those (keeping the rest
+of a stored row).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ import os
 import statistics
 import sys
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +41,13 @@ sys.path.insert(0, str(ROOT))
 
 from rnmpct_cli.design import perturbation_capacity  # noqa: E402
 from rnmpct_cli.io.atomic import atomic_path  # noqa: E402
-from rnmpct_cli.model import PlantSpec, TubeGainMode, build_plant, load_spec  # noqa: E402
+from rnmpct_cli.model import (  # noqa: E402
+    InvarianceRetry,
+    PlantSpec,
+    TubeGainMode,
+    build_plant,
+    load_spec,
+)
 from rnmpct_cli.verify import failed_checks, run_verification  # noqa: E402
 
 #: short citations of the sources (the full ones are in each spec's description and header)
@@ -63,15 +71,41 @@ def _fmt_w(w: np.ndarray) -> str:
     return "[" + ", ".join(f"{v:.4g}" for v in np.atleast_1d(w)) + "]"
 
 
-def with_tube_gain(spec: PlantSpec, mode: TubeGainMode) -> PlantSpec:
-    """The spec with ``design.terminal.tube_gain`` set to ``mode``."""
-    term = replace(spec.design.terminal, tube_gain=mode)
-    return replace(spec, design=replace(spec.design, terminal=term))
+@dataclass(frozen=True)
+class Construction:
+    """The options a construction of :data:`CONSTRUCTIONS` sets."""
+
+    tube_gain: TubeGainMode
+    invariance_retry: InvarianceRetry
 
 
-def run_mode(path: Path, mode: TubeGainMode, attempts: int) -> dict:
-    """The capacity s* of one spec with the tube gain chosen by ``mode``."""
-    spec = with_tube_gain(load_spec(path), mode)
+#: the constructions whose s* the table compares; *plain* is the paper's (K of the LMI,
+#: the next zeta after a failed Ass. 7.5, as the appendix says)
+CONSTRUCTIONS = {
+    "plain": Construction(TubeGainMode.PLAIN, InvarianceRetry.ZETA),
+    "lp": Construction(TubeGainMode.LP, InvarianceRetry.ZETA),
+    "auto": Construction(TubeGainMode.AUTO, InvarianceRetry.ZETA),
+    "horizon": Construction(TubeGainMode.PLAIN, InvarianceRetry.HORIZON),
+    "default": Construction(TubeGainMode.AUTO, InvarianceRetry.HORIZON),
+}
+
+
+def with_construction(spec: PlantSpec, c: Construction) -> PlantSpec:
+    """The spec with the options of the construction ``c``."""
+    term = replace(spec.design.terminal, tube_gain=c.tube_gain)
+    opts = replace(spec.design, terminal=term, invariance_retry=c.invariance_retry)
+    return replace(spec, design=opts)
+
+
+def construction_of(spec: PlantSpec) -> str:
+    """The name in :data:`CONSTRUCTIONS` of the spec's own options (else its tube gain)."""
+    own = Construction(spec.design.terminal.tube_gain, spec.design.invariance_retry)
+    return next((k for k, c in CONSTRUCTIONS.items() if c == own), own.tube_gain.value)
+
+
+def run_mode(path: Path, mode: str, attempts: int) -> dict:
+    """The capacity s* of one spec with the options of the construction ``mode``."""
+    spec = with_construction(load_spec(path), CONSTRUCTIONS[mode])
     lines: list[str] = []
     t0 = time.perf_counter()
     cap = perturbation_capacity(
@@ -125,10 +159,11 @@ def run_plant(path: Path, attempts: int) -> dict:
         "capacity_seconds": t_cap,
         "load": os.getloadavg()[0],
         "tube_gain": spec.design.terminal.tube_gain.value,
+        "construction": construction_of(spec),
     }
     # the main search is that of the spec's own construction
     row["modes"] = {
-        row["tube_gain"]: {
+        row["construction"]: {
             "s_star": row["s_star"],
             "s_fail": row["s_fail"],
             "binding": row["binding"],
@@ -181,9 +216,6 @@ def _cell_verify(r: dict) -> str:
     if r["verify_passed"]:
         return "PASS"
     return "FAIL: " + ", ".join(r["verify_failed"])
-
-
-MODES = ("plain", "lp", "auto")
 
 
 def _mode_cell(m: dict | None) -> str:
@@ -321,13 +353,18 @@ def main() -> None:
     ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "corpus.md")
     ap.add_argument("--render-only", action="store_true", help="only render --doc from --results")
     ap.add_argument(
-        "--modes", default="", help="comma-separated tube-gain constructions (plain,lp,auto)"
+        "--modes",
+        default="",
+        help="comma-separated constructions (" + ",".join(CONSTRUCTIONS) + ")",
     )
     ap.add_argument(
         "--modes-only", action="store_true", help="measure only --modes, keep the stored row"
     )
     args = ap.parse_args()
-    modes = [TubeGainMode(m) for m in args.modes.split(",") if m]
+    modes = [m for m in args.modes.split(",") if m]
+    unknown = [m for m in modes if m not in CONSTRUCTIONS]
+    if unknown:
+        ap.error(f"unknown construction(s) {unknown}; known: {', '.join(CONSTRUCTIONS)}")
     specs = [] if args.render_only else args.specs
     if not specs and not args.render_only:
         specs = sorted((ROOT / "configs" / "corpus").glob("*.yaml"))
@@ -343,8 +380,8 @@ def main() -> None:
             row["modes"] = {**results.get(name, {}).get("modes", {}), **row["modes"]}
         for mode in modes:
             m = run_mode(path, mode, args.attempts)
-            row.setdefault("modes", {})[mode.value] = m
-            print(f"  {mode.value}: s*={m['s_star']:.3g} ({m['seconds']:.0f} s)", flush=True)
+            row.setdefault("modes", {})[mode] = m
+            print(f"  {mode}: s*={m['s_star']:.3g} ({m['seconds']:.0f} s)", flush=True)
             results[row["plant"]] = row
             with atomic_path(args.results) as tmp:
                 Path(tmp).write_text(json.dumps(results, indent=1))

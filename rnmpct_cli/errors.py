@@ -81,6 +81,10 @@ class DesignFailure(Enum):
     """A certified Lipschitz entry stays unbounded (the enclosures do not converge)."""
     DISCRETISATION = "discretisation"
     """The integrator steps (``dynamics.substeps``) are too coarse for the dynamics on X x U x W."""
+    INVARIANCE = "invariance"
+    """Every step succeeded but Assumption 7.5 (``f(Omega) in X_f``) fails: at every level the
+    room of Assumption 7.2-7.3 allows (the level step), or in the check of the finished
+    design."""
     CHECKS_FAILED = "checks_failed"
     """Every step succeeded but a check of the finished design failed."""
 

@@ -10,7 +10,7 @@ design from given tables, :func:`diagnose` turns a failed design into advice,
 """
 
 from .capacity import Capacity, ScaleTrial, perturbation_capacity, scaled_spec
-from .diagnostics import Diagnosis, diagnose, zeta_threshold
+from .diagnostics import Diagnosis, diagnose, invariance_root, zeta_eff, zeta_threshold
 from .explain import (
     explain_empty_tubes,
     explain_no_admissible,
@@ -27,6 +27,7 @@ from .gain import (
     steady_linearisations,
 )
 from .given import design_from_tables
+from .horizon import HorizonChoice, invariance_horizon
 from .level import (
     SUPPORT_MARGIN,
     TerminalChecker,
@@ -36,8 +37,10 @@ from .level import (
 )
 from .lipschitz import compute_lipschitz, domain_box, entry_table, eval_chunks, jacobian_blocks
 from .pipeline import (
+    INVARIANCE_CHECK,
     Attempt,
     design_all,
+    finished_failure,
     next_attempt,
     step_gain,
     step_level,
@@ -61,6 +64,7 @@ from .types import (
 )
 
 __all__ = [
+    "INVARIANCE_CHECK",
     "LMI_RTOL",
     "SUPPORT_MARGIN",
     "Attempt",
@@ -68,6 +72,7 @@ __all__ = [
     "Design",
     "Diagnosis",
     "GainDesign",
+    "HorizonChoice",
     "LipschitzTables",
     "ScaleTrial",
     "SetpointDesign",
@@ -92,8 +97,11 @@ __all__ = [
     "explain_empty_tubes",
     "explain_no_admissible",
     "explain_no_steady_state",
+    "finished_failure",
     "fit_polytope",
     "initial_spread",
+    "invariance_horizon",
+    "invariance_root",
     "jacobian_blocks",
     "level_limit_from_margins",
     "lmi_residuals",
@@ -118,5 +126,6 @@ __all__ = [
     "tube_gain",
     "tube_growth",
     "tube_sequences",
+    "zeta_eff",
     "zeta_threshold",
 ]

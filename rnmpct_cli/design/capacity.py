@@ -31,7 +31,7 @@ import numpy as np
 from ..errors import DesignError, DesignFailure, SpecError
 from ..model.plant import Plant
 from ..model.spec import PlantSpec
-from .pipeline import AcceptanceCheck, design_all
+from .pipeline import AcceptanceCheck, design_all, finished_failure
 from .types import Design
 
 
@@ -53,8 +53,9 @@ class ScaleTrial:
         The design iteration returned a design that its acceptance check passed (or, without
         a check, whose steps all succeeded).
     reason : DesignFailure or None
-        Why it failed (None when it designed); ``CHECKS_FAILED`` when every step succeeded
-        but the check refused the design.
+        Why it failed (None when it designed); when every step succeeded but the check
+        refused the design, :func:`~rnmpct_cli.design.pipeline.finished_failure`
+        (``INVARIANCE`` or ``CHECKS_FAILED``).
     message : str
         The failure message of the design (empty when it designed).
     design : Design or None
@@ -178,7 +179,7 @@ def _attempt(
     if not failed:
         return ScaleTrial(scale, cur.w_bar, True, None, "", d, tuple(reasons))
     msg = "checks failed: " + ", ".join(failed)
-    return ScaleTrial(scale, cur.w_bar, False, DesignFailure.CHECKS_FAILED, msg, d, tuple(reasons))
+    return ScaleTrial(scale, cur.w_bar, False, finished_failure(d, failed), msg, d, tuple(reasons))
 
 
 def perturbation_capacity(

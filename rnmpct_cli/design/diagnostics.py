@@ -275,39 +275,80 @@ def _shrink_effect(
     return logdet_full, logdet_shrunk, []
 
 
-def _contraction(design: Design, plant: Plant) -> tuple[float, float, list[str]]:
-    """``ζ_eff = max λ_max(P^{-½} A_Kᵀ P A_K P^{-½})`` over the check grid and the
-    small-level limit ``ρ_low = (√ζ_eff c / (1 − √ζ_eff))²`` of (7.5)."""
+def zeta_eff(design: Design, plant: Plant) -> float:
+    """``ζ_eff = max λ_max(P^{-½} A_Kᵀ P A_K P^{-½})`` over the linearisations of the
+    design's check grid (``design.terminal.check_grid`` of its candidate region): the
+    largest contraction of ``V_f`` by the linearised closed loop.
+
+    Parameters
+    ----------
+    design : Design
+        With ``gain`` (K, P).
+    plant : Plant
+        The plant.
+
+    Returns
+    -------
+    float
+        ``ζ_eff`` (≥ 1 when K does not contract V_f at some linearisation).
+    """
     spec, g = design.spec, design.gain
     sp, t = spec.design.setpoints, spec.design.terminal
     _, Ac, Bc = region_linearisations(plant, sp.region_min, sp.region_max, t.check_grid)
     Li = np.linalg.inv(np.linalg.cholesky(g.P))
     AK = Ac + Bc @ g.K
     M = Li @ np.transpose(AK, (0, 2, 1)) @ g.P @ AK @ Li.T
-    zeta_eff = float(np.linalg.eigvalsh(M).max())
-    if design.tubes is not None and zeta_eff < 1:
+    return float(np.linalg.eigvalsh(M).max())
+
+
+def invariance_root(zeta: float, inflation: float) -> float:
+    """``√ρ_low = √ζ c / (1 − √ζ)``: the smallest ``√ρ`` with ``√ζ (√ρ + c) ≤ √ρ``, the
+    linearised Assumption 7.5 for a closed loop that contracts ``V_f`` by ζ.
+
+    Parameters
+    ----------
+    zeta : float
+        The contraction ``ζ_eff`` (:func:`zeta_eff`), in [0, 1).
+    inflation : float
+        ``c = max_{|e| ≤ F(N_p−1)} ‖e‖_P``.
+
+    Returns
+    -------
+    float
+        ``√ρ_low`` (inf when ``ζ ≥ 1``).
+    """
+    if not zeta < 1:
+        return float("inf")
+    rz = float(np.sqrt(zeta))
+    return rz * inflation / (1.0 - rz)
+
+
+def _contraction(design: Design, plant: Plant) -> tuple[float, float, list[str]]:
+    """``ζ_eff`` (:func:`zeta_eff`) and the small-level limit
+    ``ρ_low = (√ζ_eff c / (1 − √ζ_eff))²`` of (7.5)."""
+    z = zeta_eff(design, plant)
+    if design.tubes is not None and z < 1:
         cinf = terminal_inflation(design)
-        rz = np.sqrt(zeta_eff)
-        rho_low = float((rz * cinf / (1 - rz)) ** 2)
+        rho_low = invariance_root(z, cinf) ** 2
         return (
-            zeta_eff,
+            z,
             rho_low,
             [
                 f"invariance (Ass. 7.5) needs rho >= about {rho_low:.3g} (linearised: "
-                f"zeta_eff = {zeta_eff:.3f}, Omega inflation c = {cinf:.3g}); a smaller zeta "
+                f"zeta_eff = {z:.3f}, Omega inflation c = {cinf:.3g}); a smaller zeta "
                 "or a shorter horizon (smaller F(N_p-1)) lowers it"
             ],
         )
-    if zeta_eff >= 1:
+    if z >= 1:
         return (
-            zeta_eff,
+            z,
             float("nan"),
             [
                 f"K does not contract V_f at some linearisation (zeta_eff = "
-                f"{zeta_eff:.3f} >= 1): the gain does not stabilise the region"
+                f"{z:.3f} >= 1): the gain does not stabilise the region"
             ],
         )
-    return zeta_eff, float("nan"), []
+    return z, float("nan"), []
 
 
 def _level_advice(design: Design, rho_low: float) -> str:

@@ -27,10 +27,11 @@ import numpy as np
 from ..errors import ArtifactError, DesignError, DesignFailure
 from ..executor import Executor
 from ..model.plant import Plant, build_plant, discretisation_error
-from ..model.spec import PlantSpec, TubeGainMode
+from ..model.spec import InvarianceRetry, PlantSpec, TubeGainMode
 from ..sets.polytope import region_grid
 from .explain import explain_empty_tubes
 from .gain import design_gain
+from .horizon import invariance_horizon
 from .level import terminal_level
 from .lipschitz import compute_lipschitz
 from .setpoints import Report, setpoint_design, steady_margins
@@ -39,6 +40,32 @@ from .types import Design, require
 
 AcceptanceCheck = Callable[[Design, Plant], list[str]]
 """``check(design, plant)``: the names of the checks a finished design fails (empty: accept)."""
+
+INVARIANCE_CHECK = "ass7.5_invariance"
+"""The name of the check of Assumption 7.5 (``f(Ω) ⊆ X_f``) among the failed checks."""
+
+
+def finished_failure(design: Design, failed: list[str]) -> DesignFailure:
+    """The typed reason of a finished try that its acceptance check refused.
+
+    Parameters
+    ----------
+    design : Design
+        The finished try (with ``level``).
+    failed : list of str
+        The names of the checks it failed (non-empty).
+
+    Returns
+    -------
+    DesignFailure
+        ``INVARIANCE`` when the check of Assumption 7.5 (:data:`INVARIANCE_CHECK`) failed or
+        the level step found it failing at every level (``margin_invariance < 0``), else
+        ``CHECKS_FAILED``.
+    """
+    lv = design.level
+    if INVARIANCE_CHECK in failed or (lv is not None and lv.margin_invariance < 0):
+        return DesignFailure.INVARIANCE
+    return DesignFailure.CHECKS_FAILED
 
 
 def _quiet(_: str) -> None:
@@ -277,8 +304,13 @@ def next_attempt(
     shrink: float,
     max_horizon: int,
     can_retune: bool = True,
+    horizon: int | None = None,
 ) -> Attempt:
     """The retry policy of :func:`design_all`: the next try after a failure, by its reason.
+
+    * Assumption 7.5 failed (``INVARIANCE``) and a horizon other than the try's is given
+      (``design.invariance_retry: horizon``, :func:`~.horizon.invariance_horizon`): that
+      horizon, with the same ζ and region.
 
     * The tube binds (``TUBES_EMPTY``, ``NO_ADMISSIBLE_SETPOINT``): first K chosen for the
       tube (``tube``, same ζ and horizon; unless the spec fixes K); then a horizon shorter
@@ -304,11 +336,15 @@ def next_attempt(
     can_retune : bool
         False when the spec fixes K or ``design.terminal.tube_gain`` is not ``auto``
         (no switch to the tube gain then).
+    horizon : int or None
+        The horizon diagnosed after an ``INVARIANCE`` failure (None: not diagnosed).
 
     Returns
     -------
     Attempt
     """
+    if reason is DesignFailure.INVARIANCE and horizon is not None and horizon != att.horizon:
+        return replace(att, horizon=horizon)
     tube_bound = reason in _TUBE_BOUND
     if tube_bound and not att.tube and can_retune:
         return replace(att, tube=True)
@@ -362,6 +398,23 @@ def _zeta_after_lmi_failure(spec: PlantSpec, plant: Plant, report: Report) -> fl
     return nxt
 
 
+def _horizon_after_invariance(
+    design: Design, plant: Plant, max_horizon: int, report: Report
+) -> int | None:
+    """After ``INVARIANCE``: the horizon of :func:`~.horizon.invariance_horizon` (reported),
+    or None when it scores none."""
+    choice = invariance_horizon(design, plant, max_horizon)
+    if choice is None:
+        return None
+    i = int(np.flatnonzero(choice.horizons == choice.horizon)[0])
+    report(
+        f"  diagnosis: Ass. 7.5 fails; linearised (zeta_eff = {choice.zeta_eff:.3f}), N_p = "
+        f"{choice.horizon} leaves {choice.holding[i]} grid setpoints room for an invariant "
+        f"level (c = {choice.inflation[i]:.3g}, slack {choice.slack[i]:.3g} in sqrt(level))"
+    )
+    return choice.horizon
+
+
 def design_all(
     spec: PlantSpec,
     report: Report = _quiet,
@@ -377,8 +430,11 @@ def design_all(
     when ``plain``); a try that fails (a :class:`DesignError` of a step, or
     failed checks) is followed by the one :func:`next_attempt` gives for its reason; after an
     LMI proven infeasible (``LMI_INFEASIBLE``) the diagnosed smallest feasible ζ (+ 0.02) is
-    tried next, after a numerical failure of the LMI the next ζ of the list. Failures of the
-    plant's model (``DISCRETISATION``, ``LIPSCHITZ_UNBOUNDED``) end the iteration at once.
+    tried next, after a numerical failure of the LMI the next ζ of the list; after a try on
+    which Assumption 7.5 failed (``INVARIANCE``), with ``design.invariance_retry: horizon``,
+    the horizon of :func:`~.horizon.invariance_horizon` for that try's K, P and tables.
+    Failures of the plant's model (``DISCRETISATION``, ``LIPSCHITZ_UNBOUNDED``) end the
+    iteration at once.
 
     Parameters
     ----------
@@ -392,8 +448,8 @@ def design_all(
         ``check(design, plant)`` returns the names of the failed checks of a finished
         design; None accepts a design once its own steps succeeded.
     on_failure : callable or None
-        Receives the typed reason of every failed try, in order (``CHECKS_FAILED`` when the
-        check refused a finished design).
+        Receives the typed reason of every failed try, in order (:func:`finished_failure`
+        when the check refused a finished design).
     executor : Executor, optional
         Where the Lipschitz sampling runs (:mod:`rnmpct_cli.executor`; default: in this
         process, or a dask cluster); the design is the same.
@@ -433,6 +489,7 @@ def design_all(
             f"region={_fmt_region(att.region)}" + (", K for the tube" if att.tube else "")
         )
         report(what)
+        horizon: int | None = None
         try:
             d = _run_steps(Design(cur, horizon=att.horizon), plant, att, report, executor)
             failed = [] if check is None else check(d, plant)
@@ -444,10 +501,15 @@ def design_all(
             log.append(what + ": failed " + ", ".join(failed))
             report("  failed checks: " + ", ".join(failed))
             last_error = DesignError(
-                "checks failed: " + ", ".join(failed), DesignFailure.CHECKS_FAILED
+                "checks failed: " + ", ".join(failed), finished_failure(d, failed)
             )
             if on_failure is not None:
                 on_failure(last_error.reason)
+            if (
+                last_error.reason is DesignFailure.INVARIANCE
+                and opts.invariance_retry is InvarianceRetry.HORIZON
+            ):
+                horizon = _horizon_after_invariance(d, plant, opts.max_horizon, report)
         except DesignError as exc:
             log.append(what + f": {exc}")
             report(f"  {exc}")
@@ -463,7 +525,13 @@ def design_all(
                 nxt = _zeta_after_lmi_failure(cur, plant, report)
                 att = att if nxt is None else att.with_next_zeta(nxt)
         att = next_attempt(
-            att, last_error.reason, attempt, opts.setpoints.shrink, opts.max_horizon, retune
+            att,
+            last_error.reason,
+            attempt,
+            opts.setpoints.shrink,
+            opts.max_horizon,
+            retune,
+            horizon,
         )
     if best is not None:
         return best, log

@@ -13,6 +13,7 @@ from .integrators import INTEGRATORS
 from .plant import Plant, SteadyStates, build_plant, steady_state
 from .spec import (
     SPEC_FIELDS,
+    InvarianceRetry,
     PlantSpec,
     SlackRule,
     SpecField,
@@ -26,6 +27,7 @@ from .spec import (
 __all__ = [
     "INTEGRATORS",
     "SPEC_FIELDS",
+    "InvarianceRetry",
     "Plant",
     "PlantSpec",
     "SlackRule",

@@ -151,6 +151,22 @@ class TubeGainMode(Enum):
     AUTO = "auto"
 
 
+class InvarianceRetry(Enum):
+    """``design.invariance_retry``: the next try after one on which Assumption 7.5
+    (``f(Ω) ⊆ X_f``) failed at every level the room of Assumption 7.2-7.3 allows
+    (:attr:`~rnmpct_cli.errors.DesignFailure.INVARIANCE`).
+
+    ``ZETA``: the next ζ of the list, as after any other failure (the appendix's advice);
+    ``HORIZON``: first the horizon N_p at which the linearised invariance condition leaves
+    the most admissible setpoints (:func:`~rnmpct_cli.design.horizon.invariance_horizon`:
+    N_p sets both the inflation ``c`` of Ω through F(N_p−1) and the room through R(N_p−1),
+    R(N_p)), then the next ζ.
+    """
+
+    ZETA = "zeta"
+    HORIZON = "horizon"
+
+
 class SlackRule(Enum):
     """``design.terminal.slack_rule``: the contraction the LMIs impose for a slack ``s``.
 
@@ -223,6 +239,7 @@ class DesignOptions:
     setpoints: SetpointOptions
     max_tries: int = 6
     max_horizon: int = 12
+    invariance_retry: InvarianceRetry = InvarianceRetry.HORIZON
 
 
 @dataclass(frozen=True, eq=False)
@@ -640,6 +657,15 @@ SPEC_FIELDS: tuple[SpecField, ...] = (
         "integer >= 1",
         "Bound on N_p when a retry lengthens the horizon.",
         default=_default(DesignOptions.max_horizon),
+    ),
+    SpecField(
+        "design.invariance_retry",
+        "'zeta' or 'horizon'",
+        "The next try after Ass. 7.5 (f(Omega) in X_f) failed at every level: 'zeta' the "
+        "next zeta of the list, 'horizon' first the N_p whose linearised invariance condition "
+        "leaves the most admissible setpoints (N_p sets the inflation of Omega and the room), "
+        "then the next zeta.",
+        default=_default(DesignOptions.invariance_retry),
     ),
     SpecField("scenario", "mapping", "The default closed-loop scenario.", default="none"),
     SpecField("scenario.x0", "n numbers in X", "Initial state.", "units of the states", "", True),
@@ -1339,6 +1365,9 @@ def _design(
         setpoints=_setpoint_options(node.child("setpoints"), p),
         max_tries=_opt(node, "max_tries", d.max_tries, lambda c: c.integer(minimum=1)),
         max_horizon=_opt(node, "max_horizon", d.max_horizon, lambda c: c.integer(minimum=1)),
+        invariance_retry=_opt(
+            node, "invariance_retry", d.invariance_retry, _choice(InvarianceRetry)
+        ),
     )
 
 

@@ -12,7 +12,14 @@ import pytest
 from conftest import CONFIGS
 
 from rnmpct_cli.design import pipeline
-from rnmpct_cli.design.pipeline import Attempt, design_all, next_attempt, step_tubes
+from rnmpct_cli.design.pipeline import (
+    INVARIANCE_CHECK,
+    Attempt,
+    design_all,
+    finished_failure,
+    next_attempt,
+    step_tubes,
+)
 from rnmpct_cli.design.setpoints import steady_margins
 from rnmpct_cli.errors import DesignError, DesignFailure, SpecError
 from rnmpct_cli.model.plant import build_plant, steady_state
@@ -61,6 +68,25 @@ def test_next_attempt_shrinks_the_region_and_lengthens_every_second_try() -> Non
     assert (even.zeta_index, even.horizon) == (0, 5)
     capped = next_attempt(_attempt(1, horizon=12), DesignFailure.NO_TERMINAL_ROOM, 2, 0.5, 12)
     assert capped.horizon == 12
+
+
+def test_after_a_failed_invariance_the_diagnosed_horizon_is_tried() -> None:
+    inv = DesignFailure.INVARIANCE
+    nxt = next_attempt(_attempt(0, horizon=5), inv, 1, 0.5, 12, horizon=2)
+    assert (nxt.zeta_index, nxt.horizon, nxt.region) == (0, 2, REGION)
+    # the same horizon again, or none diagnosed, or another reason: the next zeta
+    for h, reason in ((5, inv), (None, inv), (2, DesignFailure.CHECKS_FAILED)):
+        other = next_attempt(_attempt(0, horizon=5), reason, 1, 0.5, 12, horizon=h)
+        assert (other.zeta_index, other.horizon) == (1, 5), (h, reason)
+
+
+def test_a_refused_design_is_typed_by_its_checks_and_level(pendulum) -> None:
+    _, _, design, _ = pendulum
+    assert design.level.margin_invariance >= 0
+    assert finished_failure(design, [INVARIANCE_CHECK]) is DesignFailure.INVARIANCE
+    assert finished_failure(design, ["ass9.setpoints_admissible"]) is DesignFailure.CHECKS_FAILED
+    broken = replace(design, level=replace(design.level, margin_invariance=-1e-3))
+    assert finished_failure(broken, ["ass9.setpoints_admissible"]) is DesignFailure.INVARIANCE
 
 
 def test_a_diagnosed_zeta_is_tried_next() -> None:

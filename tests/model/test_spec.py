@@ -157,6 +157,22 @@ def test_time_unit_is_read_and_only_for_continuous_dynamics(tmp_path: Path) -> N
         load_spec(path)
 
 
+def test_invariance_retry_is_read_and_checked(tmp_path: Path) -> None:
+    from rnmpct_cli.model import InvarianceRetry
+
+    data = _base()
+    path = tmp_path / "t.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    assert load_spec(path).design.invariance_retry is InvarianceRetry.HORIZON
+    data["design"]["invariance_retry"] = "zeta"
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    assert load_spec(path).design.invariance_retry is InvarianceRetry.ZETA
+    data["design"]["invariance_retry"] = "shorter"
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    with pytest.raises(SpecError, match=r"design\.invariance_retry"):
+        load_spec(path)
+
+
 def test_missing_spec_file(tmp_path: Path) -> None:
     with pytest.raises(SpecError) as info:
         load_spec(tmp_path / "nope.yaml")
