@@ -247,41 +247,44 @@ def _fmt_ratio(q: float | None) -> str:
 
 
 def _render_modes(rows: list[dict]) -> list[str]:
-    """The table of s* by construction of the tube gain and the ratios against plain."""
+    """The table of s* by construction and the ratios against plain, with their medians."""
     if not any(r.get("modes") for r in rows):
         return []
+    names = [k for k in CONSTRUCTIONS if any(k in r.get("modes", {}) for r in rows)]
+    others = [k for k in names if k != "plain"]
     out = [
         "",
-        "## The tube gain: s* by construction (issue 9, item 6)",
+        "## s* by construction (issue 9, item 6)",
         "",
-        "s* (as above, with the spec's try budget) for each setting of",
-        "`design.terminal.tube_gain`: *plain* never chooses K for the tube (K of the terminal",
-        "LMI), *lp* chooses it on every try (the LP over sampled Jacobians, P from the LMIs for",
-        "that K), *auto* (the default) after a try that the tube bound. Ratios against plain;",
-        "`-` where both are 0 (0/0) or a construction was not measured. Seconds: the capacity",
-        "search of that construction.",
+        "s* (as above, with the spec's try budget) for each construction: the tube gain",
+        "`design.terminal.tube_gain` (*plain*: K of the terminal LMI; *lp*: K of the LP over",
+        "sampled Jacobians on every try; *auto*: after a try that the tube bound) and the retry",
+        "after a failed Ass. 7.5 `design.invariance_retry` (*zeta*: the next ζ, the appendix's",
+        "advice; *horizon*: the horizon of the linearised invariance first). *plain* = plain +",
+        "zeta (the paper's construction), *lp* = lp + zeta, *auto* = auto + zeta, *horizon* =",
+        "plain + horizon, *default* = auto + horizon (the defaults). Ratios against plain; `-`",
+        "where both are 0 (0/0) or a construction was not measured. Seconds: the capacity search",
+        "of that construction.",
         "",
-        "| plant | s* plain | s* lp | s* auto | lp/plain | auto/plain | load |",
-        "|---|---|---|---|---|---|---|",
+        "| plant | "
+        + " | ".join(f"s* {k}" for k in names)
+        + " | "
+        + " | ".join(f"{k}/plain" for k in others)
+        + " | load |",
+        "|---|" + "---|" * (len(names) + len(others)) + "---|",
     ]
-    ratios: dict[str, list[float]] = {"lp": [], "auto": [], "max(lp, auto)": []}
+    ratios: dict[str, list[float]] = {k: [] for k in others}
     for r in rows:
         md = r.get("modes", {})
         plain = md.get("plain")
-        q_lp, q_auto = _ratio(md.get("lp"), plain), _ratio(md.get("auto"), plain)
-        for key, q in (("lp", q_lp), ("auto", q_auto)):
+        qs = {k: _ratio(md.get(k), plain) for k in others}
+        for k, q in qs.items():
             if q is not None:
-                ratios[key].append(q)
-        qs = [q for q in (q_lp, q_auto) if q is not None]
-        if qs:
-            ratios["max(lp, auto)"].append(max(qs))
+                ratios[k].append(q)
         loads = [m["load"] for m in md.values()]
         load = f"{max(loads):.1f}" if loads else "-"
-        out.append(
-            f"| {r['plant']} | {_mode_cell(plain)} | {_mode_cell(md.get('lp'))} "
-            f"| {_mode_cell(md.get('auto'))} | {_fmt_ratio(q_lp)} | {_fmt_ratio(q_auto)} "
-            f"| {load} |"
-        )
+        cells = [_mode_cell(md.get(k)) for k in names] + [_fmt_ratio(qs[k]) for k in others]
+        out.append(f"| {r['plant']} | " + " | ".join(cells) + f" | {load} |")
     out.append("")
     for key, qs in ratios.items():
         if qs:
