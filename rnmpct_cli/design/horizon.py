@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..model.plant import Plant
+from ..model.plant import Plant, steady_state
 from .diagnostics import invariance_root, zeta_eff
 from .setpoints import steady_margins
 from .tubes import compute_tubes, empty_stages
@@ -82,6 +82,7 @@ def invariance_horizon(design: Design, plant: Plant, max_horizon: int) -> Horizo
     if not z < 1:
         return None
     grid = design.setpoints.grid
+    steady = steady_state(plant, grid)  # the same equilibria at every horizon
     rows = []
     for N in range(1, max_horizon + 1):
         tb = compute_tubes(
@@ -92,7 +93,7 @@ def invariance_horizon(design: Design, plant: Plant, max_horizon: int) -> Horizo
         trial = replace(design, tubes=tb, setpoints=None, level=None, horizon=N)
         c = terminal_inflation(trial)
         need = invariance_root(z, c)
-        mg = steady_margins(trial, plant, grid)
+        mg = steady_margins(trial, plant, grid, steady)
         hold = mg.admissible(need**2, c)
         adm = mg.ok & (mg.margin0 >= 0)
         room = np.minimum(mg.s_xf - need, mg.s_omega - need - c)

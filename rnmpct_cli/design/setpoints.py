@@ -21,7 +21,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ..errors import DesignError, DesignFailure
-from ..model.plant import Plant, steady_state
+from ..model.plant import Plant, SteadyStates, steady_state
 from ..sets.ellipsoid import support_widths
 from ..sets.polytope import Polytope, inner_polytope, region_grid, shrink
 from .explain import explain_no_admissible
@@ -35,7 +35,9 @@ def _quiet(_: str) -> None:
     return None
 
 
-def steady_margins(design: Design, plant: Plant, ys: np.ndarray) -> SteadyMargins:
+def steady_margins(
+    design: Design, plant: Plant, ys: np.ndarray, steady: SteadyStates | None = None
+) -> SteadyMargins:
     """Admissibility data of the steady outputs ``ys`` (see :class:`SteadyMargins`).
 
     ``margin0 = min(x_s − x_lo(N_p) − ε, x_hi(N_p) − ε − x_s, same for u_s)``, and the
@@ -50,6 +52,9 @@ def steady_margins(design: Design, plant: Plant, ys: np.ndarray) -> SteadyMargin
         The plant.
     ys : (N, p) array
         Steady outputs.
+    steady : SteadyStates or None
+        Their equilibria when already solved (``steady_state(plant, ys)``, which does not
+        depend on the design); None: solved here.
 
     Returns
     -------
@@ -61,7 +66,7 @@ def steady_margins(design: Design, plant: Plant, ys: np.ndarray) -> SteadyMargin
     spec, tb, g = design.spec, design.tubes, design.gain
     eps = spec.design.setpoints.epsilon
     N = tb.horizon
-    ss = steady_state(plant, ys)
+    ss = steady_state(plant, ys) if steady is None else steady
     xs, us = ss.x, ss.u
     finite = ss.ok & np.isfinite(xs).all(axis=1) & np.isfinite(us).all(axis=1)
     xs = np.where(finite[:, None], xs, 0.0)
