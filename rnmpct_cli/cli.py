@@ -793,21 +793,24 @@ def _sweep_with_progress(artifact: Path, scen, n_workers: int, scheduler: str | 
     from .sim import run_sweep
 
     where = f"dask {scheduler}" if scheduler else f"{n_workers} worker(s)"
+    # no refresh thread (redrawn as runs finish): the sweep's helpers are forked from this
+    # process, and a thread writing to the terminal at that moment would leave its lock
+    # held in the children
     with Progress(
         "[progress.description]{task.description}",
         BarColumn(),
         MofNCompleteColumn(),
         TimeElapsedColumn(),
         console=out,
+        auto_refresh=False,
     ) as bar:
         task = bar.add_task(f"{scen[0].steps}-sample runs on {where}", total=len(scen))
-        return run_sweep(
-            artifact,
-            scen,
-            workers=n_workers,
-            scheduler=scheduler,
-            progress=lambda k: bar.advance(task, k),
-        )
+
+        def tick(k: int) -> None:
+            bar.advance(task, k)
+            bar.refresh()
+
+        return run_sweep(artifact, scen, workers=n_workers, scheduler=scheduler, progress=tick)
 
 
 def _statuses(counts: dict[str, int]) -> str:

@@ -15,6 +15,7 @@ import hashlib
 import multiprocessing as mp
 import os
 import pickle
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -23,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from ..control.controller import TrackingMPC
+from ..control.jit import CompileState
 from ..design.types import Design
 from ..model.plant import Plant, build_plant
 from .closed_loop import simulate
@@ -143,10 +145,11 @@ def default_workers(runs: int, steps: int, cores: int) -> int:
     """The number of local worker processes of a sweep when none is asked for.
 
     ``workers`` counts this process: :func:`run_sweep` runs chunks here from the first
-    moment and spawns ``workers − 1`` helpers, which take chunks once started. A helper
-    costs about 1-1.5 s of CPU before its first sample (interpreter, imports, CasADi, the
-    controller) and a four-tank sample about 0.2-0.3 ms, so a helper pays once it has a
-    few seconds of work. Rule (deterministic, never timed): one extra worker per
+    moment and starts ``workers − 1`` helpers, which take chunks once started. A forked
+    helper (Linux) starts with this process's controller; a spawned one costs about 1-1.5 s
+    of CPU before its first sample (interpreter, imports, CasADi, the controller); a
+    four-tank sample costs about 0.2-0.3 ms, so a helper pays once it has a few seconds of
+    work. Rule (deterministic, never timed): one extra worker per
     ``SAMPLES_PER_WORKER`` samples (20,000: about 5 s of CPU, several times a helper's
     start), at most ``cores`` and ``runs``, at least 1; ``--workers N`` overrides it. The
     100 × 400 ``--w-grid`` sweep (40,000 samples) gets 2 workers on an idle 2-core
@@ -233,7 +236,7 @@ def run_sweep(
         or a :class:`Design` (pickled to the workers; scattered once to a dask cluster).
     scenarios : the runs.
     workers : number of local worker processes, this one included (``workers <= 1``: run
-        in this process only; else this process and ``workers − 1`` spawned helpers).
+        in this process only; else this process and ``workers − 1`` helper processes).
         With ``scheduler``, only the chunking (``8 × workers`` tasks) depends on it.
     progress : called with the number of runs finished, as chunks complete.
     scheduler : a dask.distributed scheduler address (e.g. ``"tcp://127.0.0.1:8786"``) or
@@ -244,10 +247,11 @@ def run_sweep(
     -----
     The scenarios are cut into at most ``8 × workers`` contiguous chunks (tasks). This
     process runs chunks from the end of the list from the start (its imports are done);
-    the helpers are ``spawn``-ed processes (no inherited threads or CasADi state) that take
-    chunks from the front, one in flight each (:func:`_run_local`); each builds
-    its controller once (pool initializer, cached per process and thread by the design's
-    fingerprint) and runs every chunk it is given; each also watches its parent
+    the helpers are processes forked from this one once its controller is built (on Linux,
+    :func:`_pool_context`; they inherit that controller and no thread), else ``spawn``-ed
+    ones that build their controller once (pool initializer, cached per process and
+    thread by the design's fingerprint); they take chunks from the front, one in flight
+    each (:func:`_run_local`), and run every chunk they are given; each also watches its parent
     (:func:`watch_parent`) and ends when the parent dies, even by ``kill -9``, so neither
     workers nor the multiprocessing resource tracker outlive it. The dask path runs the same
     :func:`_run_chunk`. Each run starts with :meth:`TrackingMPC.reset`, which gives the
@@ -275,23 +279,47 @@ def run_sweep(
     return [res for _, res in out]
 
 
+def _pool_context(ref: Any) -> Any:
+    """The multiprocessing context of the helpers: ``fork`` on Linux once this process's
+    controller is built (under the CasADi lock, before any helper exists) and not waiting
+    for its compiled derivatives, else ``spawn``.
+
+    A forked helper starts with this process's controller, compiled functions and caches
+    (about 1-1.5 s of CPU less per helper than a spawned one, which imports the package,
+    loads the design and builds the controller again before its first sample). The only
+    other thread here may be a progress display, and a forked child keeps no thread but
+    the forking one. A controller still compiling (:class:`CompileState.COMPILING`) holds
+    its compiler's child process, which a forked copy cannot wait for: those helpers are
+    spawned. Every run starts with :meth:`TrackingMPC.reset` (a fresh solver instance),
+    and the caches replay bit-identical values, so how helpers start changes no result.
+    """
+    if not sys.platform.startswith("linux") or "fork" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    with _CASADI_LOCK:
+        _, _, ctrl = _controller_for(ref)
+    if ctrl.compile_state is CompileState.COMPILING:
+        return mp.get_context("spawn")
+    return mp.get_context("fork")
+
+
 def _run_local(
     ref: Any,
     chunks: list[list[tuple[int, Scenario]]],
     workers: int,
     tick: Callable[[int], None],
 ) -> list:
-    """The chunks run by this process and ``workers - 1`` spawned worker processes.
+    """The chunks run by this process and ``workers - 1`` helper processes.
 
     This process (whose imports and controller are ready) runs chunks from the end of the
-    list while the spawned workers, once started (about a second of CPU each), take chunks
+    list while the helpers (forked with this controller, or spawned: then about a second
+    of CPU each before their first chunk, :func:`_pool_context`), once started, take chunks
     from its front, one chunk in flight per worker, so that no chunk waits for a worker
     still starting and the tail is at most one chunk. Who runs a chunk changes no result
     (every run starts with :meth:`TrackingMPC.reset`).
     """
     pending = collections.deque(chunks)
     out: list = []
-    ctx = mp.get_context("spawn")
+    ctx = _pool_context(ref)
     with cf.ProcessPoolExecutor(
         max_workers=workers - 1,
         mp_context=ctx,
