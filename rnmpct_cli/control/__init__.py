@@ -11,13 +11,14 @@ wrapped call), :mod:`.jit` (in-place calls, compilation to C), :mod:`.controller
 from .controller import TrackingMPC
 from .fallback import SampleDeadline
 from .projection import project_to_polytope
-from .types import FALLBACK_STATUSES, ControllerOptions, SolveStatus, StepResult
+from .types import FALLBACK_STATUSES, ControllerOptions, SolveStatus, StepBrief, StepResult
 
 __all__ = [
     "FALLBACK_STATUSES",
     "ControllerOptions",
     "SampleDeadline",
     "SolveStatus",
+    "StepBrief",
     "StepResult",
     "TrackingMPC",
     "project_to_polytope",

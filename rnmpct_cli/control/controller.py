@@ -44,7 +44,7 @@ from .layout import OcpLayout, shift_stages
 from .ocp import OcpData, build_nlp
 from .projection import project_to_polytope
 from .solver import Phase1, derivative_functions, make_solver, raw_derivatives, wrap_step
-from .types import ControllerOptions, SolveStatus, StepResult, choose_shooting
+from .types import ControllerOptions, SolveStatus, StepBrief, StepResult, choose_shooting
 
 #: IPOPT cold starts remembered by :meth:`TrackingMPC._call` (the oldest is dropped).
 _MEMO_SIZE = 16
@@ -75,6 +75,11 @@ class _Timing:
 
     solve: list[float] = field(default_factory=list)
     step: list[float] = field(default_factory=list)
+
+
+def _brief(res: StepResult) -> StepBrief:
+    """What :meth:`TrackingMPC.step_brief` returns of a full result."""
+    return StepBrief(res.u, res.y_s, res.status, res.iterations, res.solve_time)
 
 
 def _failed_solve(seconds: float, message: str) -> _Solve:
@@ -163,6 +168,11 @@ class TrackingMPC:
             multiple=self.shooting == "multiple", closed_form=closed_form,
             staged=self.shooting == "staged",
         )  # fmt: skip
+        o = self.layout.out.slices
+        # where _run reads the blocks of the wrapped call's output (looked up once)
+        self._out_at = (o["z"], o["lam_x"], o["lam_g"], o["x_s"], o["u_s"],
+                        o["violation"].start, o["cost"].start, o["u0"], o["x_pred"])  # fmt: skip
+        self._fun_arg: dict[str, np.ndarray] = {}
         self.fail_at = {int(k) for k in fail_at}
         self.timing = _Timing()
         self._called: set[str] = set()
@@ -180,6 +190,9 @@ class TrackingMPC:
         self._fun_ipopt: InPlace | None = None
         self._p1_memo: dict[bytes, tuple[np.ndarray, int]] = {}
         self._cold_memo: dict[bytes, np.ndarray] = {}
+        # the safe action's steady state by target: a function of y_t and the design only,
+        # kept across runs (bounded, as the memos above)
+        self._safe_cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._p1: Phase1 | None = None  # the phase-1 problem, built on first use
         self.reset()
 
@@ -188,9 +201,10 @@ class TrackingMPC:
     def _new_solver(self, which: str) -> InPlace:
         """A fresh solver instance (deterministic) and its wrapped call."""
         solver = make_solver(which, self.nlp, self.options, self._derivatives)
+        fun = wrap_step(solver, self.nlp, self.layout, self._checker.function, self.plant)
         if which == self.options.solver:
             self.solver = solver
-        fun = wrap_step(solver, self.nlp, self.layout, self._checker.function, self.plant)
+            self._fun_arg = self.layout.arg.split(fun.ins[0])  # views (_call_warm)
         self._called.discard(fun.name())
         return fun
 
@@ -251,7 +265,6 @@ class TrackingMPC:
         self._lam_g: np.ndarray | None = None
         self._k = 0
         self._force = 0
-        self._safe_cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     def force_failure(self, count: int = 1) -> None:
         """Treat the next ``count`` solves as failed (to test the fallback).
@@ -409,10 +422,32 @@ class TrackingMPC:
         y_t: np.ndarray,
     ) -> _Solve:
         """One wrapped solver call from ``guess = (z0, lam_x0, lam_g0)``; never raises."""
+        np.concatenate((*guess, x, y_t), out=fun.ins[0])  # the blocks of layout.arg, in order
+        return self._run(fun)
+
+    def _call_warm(self, x: np.ndarray, y_t: np.ndarray) -> _Solve:
+        """``_call(self._fun, self._guess(x), x, y_t)`` with a previous solution: the same
+        shifted guess, written straight into the solver's input (no copies)."""
+        a = self._fun_arg
+        z, lx, lg = a["z"], a["lam_x"], a["lam_g"]
+        z[:] = self._z
+        lx[:] = self._lam_x
+        lg[:] = self._lam_g
+        if self.options.shift_warm_start:
+            zl = self.layout.z
+            shift_stages(z[zl["v"]], self.N, self._plan.u_s)
+            lx[zl["v"]] = 0.0
+            if self.layout.multiple:
+                shift_stages(z[zl["x_hat"]], self.N)
+            self.layout.shift_duals(lx, lg)
+        a["x"][:] = x
+        a["y_t"][:] = y_t
+        return self._run(self._fun)
+
+    def _run(self, fun: InPlace) -> _Solve:
+        """``fun`` at the input written in ``fun.ins[0]``, unpacked; never raises."""
         lay = self.layout
-        arg = fun.ins[0]
-        np.concatenate((*guess, x, y_t), out=arg)  # the blocks of layout.arg, in order
-        key = arg.tobytes() if fun is self._fun_ipopt else None
+        key = fun.ins[0].tobytes() if fun is self._fun_ipopt else None
         t0 = time.perf_counter()
         try:
             out, success, iters, message = self._evaluate(fun, key)
@@ -420,18 +455,19 @@ class TrackingMPC:
             message = f"solver error: {str(exc).splitlines()[0][:200]}"
             return _failed_solve(time.perf_counter() - t0, message)
         dt = time.perf_counter() - t0
-        o = lay.out.slices
-        viol, cost = float(out[o["violation"]][0]), float(out[o["cost"]][0])
+        o_z, o_lx, o_lg, o_xs, o_us, o_viol, o_cost, o_u0, o_xp = self._out_at
+        viol, cost = float(out[o_viol]), float(out[o_cost])
         finite = bool(np.isfinite(out).all())
         if not finite:
             viol = float("inf")
-        z = out[o["z"]]
-        v = z[lay.z.slices["v"]].reshape(self.N, self.m).copy()
-        xp = out[o["x_pred"]].reshape(self.N + 1, self.n)
-        plan = Plan(v, z[lay.z.slices["y_s"]].copy(), out[o["x_s"]], out[o["u_s"]], xp)
+        z = out[o_z]
+        zl = lay.z.slices
+        v = z[zl["v"]].reshape(self.N, self.m).copy()
+        xp = out[o_xp].reshape(self.N + 1, self.n)
+        plan = Plan(v, z[zl["y_s"]].copy(), out[o_xs], out[o_us], xp)
         ok = success and finite and viol <= self.options.violation_tol
-        return _Solve(ok, success, z, out[o["lam_x"]], out[o["lam_g"]], plan, viol, cost,
-                      out[o["u0"]], iters, dt, message)  # fmt: skip
+        return _Solve(ok, success, z, out[o_lx], out[o_lg], plan, viol, cost, out[o_u0], iters,
+                      dt, message)  # fmt: skip
 
     def _solve(self, x: np.ndarray, y_t: np.ndarray) -> tuple[_Solve, SolveStatus, int, float, str]:
         """Solve P_Np(x, y_t), with the IPOPT rescue: the solve, the status a failure would
@@ -447,11 +483,16 @@ class TrackingMPC:
                 reason = SolveStatus.FALLBACK_SOLVER_FAILED
                 return _failed_solve(p_dt, p_msg), reason, p_it, p_dt, p_msg
             guess = self._guess(x)
+            guess_z = guess[0]
             sol = self._call(self._ipopt(), guess, x, y_t)
             sol = sol._replace(seconds=sol.seconds + p_dt, iterations=sol.iterations + p_it)
             rescue = False
+        elif self._plan is not None and self._z is not None:
+            guess_z = self._fun_arg["z"]  # this call's z0 (a view: the buffer outlives a swap)
+            sol = self._call_warm(x, y_t)
         else:
             guess = self._guess(x)
+            guess_z = guess[0]
             sol = self._call(self._fun, guess, x, y_t)
         iters, dt, msg = sol.iterations, sol.seconds, sol.message
         reason = (
@@ -466,7 +507,7 @@ class TrackingMPC:
             # bad state: give it a fresh instance (deterministic) for the next solve
             self._fun = self._new_solver("sqpmethod")
         if not sol.ok and rescue:  # IPOPT backtracks on evaluation errors; SQP does not
-            cold = (guess[0], np.zeros(self.layout.z.size), np.zeros(self.layout.g.size))
+            cold = (guess_z.copy(), np.zeros(self.layout.z.size), np.zeros(self.layout.g.size))
             sol2 = self._call(self._ipopt(), cold, x, y_t)
             msg = f"{msg}; ipopt rescue: {sol2.message}"
             iters, dt = iters + sol2.iterations, dt + sol2.seconds
@@ -608,6 +649,36 @@ class TrackingMPC:
         """
         if budget is not None and not budget >= 0.0:
             raise ValueError(f"budget must be >= 0 seconds or None, got {budget!r}")
+        return self._step(x, y_t, budget, deadline, False)
+
+    def step_brief(self, x: np.ndarray, y_t: np.ndarray) -> StepBrief:
+        """:meth:`step` without a budget, returning only what a closed loop records.
+
+        The same solve, the same state changes and the same values as ``step(x, y_t)``
+        (``u``, ``y_s``, ``status``, ``iterations``, ``solve_time``), without building the
+        :class:`StepResult` of an accepted solve (its copies of the plan): the per-sample
+        call of :func:`rnmpct_cli.sim.simulate`.
+
+        Parameters
+        ----------
+        x : (n,) measured state (anything else: INVALID_INPUT, as for :meth:`step`).
+        y_t : (p,) target.
+
+        Returns
+        -------
+        StepBrief
+        """
+        return self._step(x, y_t, None, None, True)
+
+    def _step(
+        self,
+        x: np.ndarray,
+        y_t: np.ndarray,
+        budget: float | None,
+        deadline: SampleDeadline | None,
+        brief: bool,
+    ) -> StepResult | StepBrief:
+        """The body of :meth:`step` (``brief``: a :class:`StepBrief` of its result)."""
         t_step = time.perf_counter()
         k = self._k
         self._k += 1
@@ -616,7 +687,7 @@ class TrackingMPC:
             res = self._safe(x, y_t, SolveStatus.INVALID_INPUT, 0, 0.0, problem)
             self.timing.solve.append(0.0)
             self.timing.step.append(time.perf_counter() - t_step)
-            return res
+            return _brief(res) if brief else res
         injected = k in self.fail_at or self._force > 0
         if self._force > 0:
             self._force -= 1
@@ -636,13 +707,18 @@ class TrackingMPC:
                 )
         self.timing.solve.append(dt)
         if sol is not None and sol.ok:
-            res = self._accept(sol, iters, dt, msg)
+            plan = self._adopt(sol)
+            u = np.minimum(np.maximum(sol.u, self.data.u_min), self.data.u_max)  # clip to U
+            if brief:
+                self.timing.step.append(time.perf_counter() - t_step)
+                return StepBrief(u, plan.y_s.copy(), SolveStatus.SOLVED, iters, dt)
+            res = self._accepted(sol, u, iters, dt, msg)
         elif self._plan is not None:
             res = self._fallback(x, y_t, reason, iters, dt, msg)
         else:
             res = self._safe(x, y_t, SolveStatus.INFEASIBLE_START, iters, dt, msg)
         self.timing.step.append(time.perf_counter() - t_step)
-        return res
+        return _brief(res) if brief else res
 
     def _checked_input(self, x: object, y_t: object) -> tuple[np.ndarray, np.ndarray, str]:
         """``(x (n,), y_t (p,), problem)``: the inputs as float vectors, each replaced by
@@ -675,13 +751,17 @@ class TrackingMPC:
             out.append(arr)
         return out[0], out[1], "; ".join(problems)
 
-    def _accept(self, sol: _Solve, iters: int, dt: float, msg: str) -> StepResult:
-        """Apply an accepted solution: it becomes the plan and the next warm start."""
-        plan = sol.plan
-        self._plan = plan
+    def _adopt(self, sol: _Solve) -> Plan:
+        """An accepted solution becomes the plan and the next warm start; returns the plan."""
+        self._plan = sol.plan
         self._z, self._lam_x, self._lam_g = sol.z, sol.lam_x, sol.lam_g
+        return sol.plan
+
+    def _accepted(self, sol: _Solve, u: np.ndarray, iters: int, dt: float, msg: str) -> StepResult:
+        """The result of an adopted solution (:meth:`_adopt`) applying ``u`` (clipped)."""
+        plan = sol.plan
         return StepResult(
-            u=np.minimum(np.maximum(sol.u, self.data.u_min), self.data.u_max),  # clip to U
+            u=u,
             y_s=plan.y_s.copy(),
             x_s=plan.x_s.copy(),
             u_s=plan.u_s.copy(),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -218,12 +218,33 @@ class StepResult:
     message: str = ""
 
 
+class StepBrief(NamedTuple):
+    """What a closed loop records of one sample (:meth:`TrackingMPC.step_brief`): the
+    fields of the same names of the :class:`StepResult` (a tuple: cheap to make per sample).
+
+    Attributes
+    ----------
+    u : (m,) applied input (projected on U).
+    y_s : (p,) artificial steady output of the applied plan.
+    status : :class:`SolveStatus`.
+    iterations : solver iterations of this step.
+    solve_time : wall-clock seconds of the solver call(s) of this step.
+    """
+
+    u: np.ndarray
+    y_s: np.ndarray
+    status: SolveStatus
+    iterations: int
+    solve_time: float
+
+
 __all__ = [
     "DENSE_HESSIAN_LIMIT",
     "FALLBACK_STATUSES",
     "SHOOTING",
     "ControllerOptions",
     "SolveStatus",
+    "StepBrief",
     "StepResult",
     "choose_shooting",
 ]

@@ -32,7 +32,7 @@ def simulate(
 ) -> RunResult:
     """One closed-loop run of the robust MPC for tracking on the true plant.
 
-    For ``k = 0..T−1``: ``u[k] = controller(x[k], y_t[k])`` (:meth:`TrackingMPC.step`),
+    For ``k = 0..T−1``: ``u[k] = controller(x[k], y_t[k])`` (:meth:`TrackingMPC.step_brief`),
     ``y[k] = h(x[k], u[k])`` and ``x[k+1] = f(x[k], u[k], w[k])``.
 
     Parameters
@@ -71,8 +71,9 @@ def simulate(
     h_eval, f_eval = InPlace(plant.h), InPlace(plant.f)
     (hx, hu), (hy,) = h_eval.ins, h_eval.outs
     (fx, fu, fw), (fn,) = f_eval.ins, f_eval.outs
+    step = ctrl.step_brief  # step() without the full result: the same values
     for k in range(T):
-        res = ctrl.step(X[k], y_t[k])
+        res = step(X[k], y_t[k])
         U[k] = res.u
         YS[k] = res.y_s
         status[k] = int(res.status)
