@@ -182,7 +182,10 @@ class Phase1:
     :meth:`fresh` makes a new solver instance from them (qpOASES hot-starts from its
     previous QP, so a fresh instance makes a solve a function of its input only). The
     function's input is ``(z0 (z.size), x (n), y_t (p))``, its output ``(z, s)``
-    (z.size + 1).
+    (z.size + 1). With ``options.compile`` the two derivative functions are compiled to C
+    as the controller's are (:class:`~.jit.BackgroundCompile`: loaded from the cache at
+    once, else built in the background); :meth:`fresh` uses them once ready. They give the
+    same values bit for bit (four-tank: a phase-1 solve 2.6 -> 1.7 ms).
 
     Parameters
     ----------
@@ -191,7 +194,7 @@ class Phase1:
     layout : OcpLayout
         Its layout.
     options : ControllerOptions
-        ``max_iter`` is used.
+        ``max_iter`` and ``compile`` are used.
     """
 
     def __init__(self, nlp: Nlp, layout: OcpLayout, options: ControllerOptions) -> None:
@@ -220,6 +223,11 @@ class Phase1:
             "hess_lag": proto.get_function("nlp_hess_l"),
             "jac_fg": proto.get_function("nlp_jac_fg"),
         }
+        self._compile = (
+            jit.BackgroundCompile([self._derivatives["hess_lag"], self._derivatives["jac_fg"]])
+            if options.compile
+            else None
+        )
         # the starting s: the guess's largest violation of the finite bounds
         inp = ca.MX.sym("in", layout.z.size + layout.n + layout.p)
         self._inp = inp
@@ -230,6 +238,11 @@ class Phase1:
 
     def fresh(self) -> jit.InPlace:
         """A new solver instance (no memory of earlier solves), wrapped in place."""
+        if self._compile is not None and self._compile.state is not jit.CompileState.FAILED:
+            fast = self._compile.result()
+            if fast is not None:  # ready: the compiled functions from now on
+                self._derivatives = {"hess_lag": fast[0], "jac_fg": fast[1]}
+                self._compile = None
         with jit.quiet_stdout():
             solver = ca.nlpsol(
                 "rnmpct_phase1", "sqpmethod", self._problem, {**self._opts, **self._derivatives}
