@@ -245,7 +245,9 @@ def run_sweep(
 
     Notes
     -----
-    The scenarios are cut into at most ``8 × workers`` contiguous chunks (tasks). This
+    The scenarios are cut into at most ``8 × workers`` contiguous chunks (tasks) for a
+    cluster, ``25 × workers`` locally (a local chunk costs about a millisecond to hand
+    over, and the last one is the tail where only one process still works). This
     process runs chunks from the end of the list from the start (its imports are done);
     the helpers are processes forked from this one once its controller is built (on Linux,
     :func:`_pool_context`; they inherit that controller and no thread), else ``spawn``-ed
@@ -264,7 +266,8 @@ def run_sweep(
     scenarios = list(scenarios)
     if not scenarios:
         return []
-    chunks = _chunks(scenarios, max(1, workers), per_worker=8)
+    per_worker = 8 if scheduler is not None else 25
+    chunks = _chunks(scenarios, max(1, workers), per_worker=per_worker)
     tick = progress if progress is not None else (lambda _k: None)
     if scheduler is not None:
         out = _run_dask(ref, chunks, scheduler, tick)
@@ -280,20 +283,27 @@ def run_sweep(
 
 
 def _pool_context(ref: Any) -> Any:
-    """The multiprocessing context of the helpers: ``fork`` on Linux once this process's
-    controller is built (under the CasADi lock, before any helper exists) and not waiting
-    for its compiled derivatives, else ``spawn``.
+    """The multiprocessing context of the helpers: ``fork`` on Linux when this thread is
+    the process's only one, once its controller is built (under the CasADi lock, before
+    any helper exists) and not waiting for its compiled derivatives; else ``spawn``.
 
     A forked helper starts with this process's controller, compiled functions and caches
     (about 1-1.5 s of CPU less per helper than a spawned one, which imports the package,
-    loads the design and builds the controller again before its first sample). The only
-    other thread here may be a progress display, and a forked child keeps no thread but
-    the forking one. A controller still compiling (:class:`CompileState.COMPILING`) holds
-    its compiler's child process, which a forked copy cannot wait for: those helpers are
-    spawned. Every run starts with :meth:`TrackingMPC.reset` (a fresh solver instance),
-    and the caches replay bit-identical values, so how helpers start changes no result.
+    loads the design and builds the controller again before its first sample). A forked
+    child keeps only the forking thread, and a lock another thread held at the fork would
+    stay held in it forever (the terminal's, a logging handler's): with other threads
+    running (a threaded host such as a test runner or a GUI) the helpers are spawned;
+    ``rnmpct simulate`` runs none (its progress bar is redrawn without a thread). A
+    controller still compiling (:class:`CompileState.COMPILING`) holds its compiler's
+    child process, which a forked copy cannot wait for: those helpers are spawned too.
+    Every run starts with :meth:`TrackingMPC.reset` (a fresh solver instance), and the
+    caches replay bit-identical values, so how helpers start changes no result.
     """
-    if not sys.platform.startswith("linux") or "fork" not in mp.get_all_start_methods():
+    if (
+        not sys.platform.startswith("linux")
+        or "fork" not in mp.get_all_start_methods()
+        or threading.active_count() > 1
+    ):
         return mp.get_context("spawn")
     with _CASADI_LOCK:
         _, _, ctrl = _controller_for(ref)

@@ -180,3 +180,52 @@ def test_runnable_tasks_counts_at_least_this_process() -> None:
 
     tasks = _runnable_tasks()
     assert tasks is None or tasks >= 1.0  # this process runs while it reads
+
+
+_FORK_PROBE = """
+import concurrent.futures as cf, os, sys
+from rnmpct_cli.sim import sweep
+
+def probe(ref):
+    return id(sweep._controller_for(ref)[2])
+
+ref = sys.argv[1]
+ctx = sweep._pool_context(ref)
+mine = probe(ref)
+with cf.ProcessPoolExecutor(1, mp_context=ctx, initializer=sweep._worker_init,
+                            initargs=(ref, os.getpid())) as ex:
+    theirs = ex.submit(probe, ref).result()
+print(ctx.get_start_method(), mine == theirs)
+"""
+
+
+def test_helpers_are_forked_with_this_process_controller(tmp_path) -> None:
+    """On Linux, in a process with no other thread (as ``rnmpct simulate``), the helpers
+    are forked once the controller is built: a helper finds that very controller (the same
+    object, not a rebuilt one) in its cache. Run in a fresh interpreter: a test runner's
+    own threads make this process spawn its helpers (checked below)."""
+    import subprocess
+    import sys
+    import threading
+    from pathlib import Path
+
+    from rnmpct_cli.sim import sweep
+
+    art = Path(__file__).resolve().parents[2] / "artifacts" / "four_tank.h5"
+    probe = tmp_path / "probe.py"
+    probe.write_text(_FORK_PROBE)
+    out = subprocess.run(
+        [sys.executable, str(probe), str(art)], capture_output=True, text=True, check=True
+    ).stdout.split()
+    if sys.platform.startswith("linux"):
+        assert out == ["fork", "True"]
+    else:
+        assert out[0] == "spawn"
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:  # another thread running here: spawned helpers
+        assert sweep._pool_context(str(art)).get_start_method() == "spawn"
+    finally:
+        stop.set()
+        other.join()
