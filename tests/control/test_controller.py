@@ -453,3 +453,29 @@ def test_cold_guess_is_built_only_where_used_and_once_per_start(reference) -> No
         assert all(np.array_equal(a, b) for a, b in zip(new, starts, strict=True))
         assert np.array_equal(np.array(xs), np.array(xf))
         assert [(r.status, r.iterations) for r in res] == [(r.status, r.iterations) for r in rf]
+
+
+def test_step_brief_is_step_without_the_full_result(case) -> None:
+    """step_brief gives the u, y_s, status, iterations of step() on the same inputs, and
+    leaves the controller in the same state (the next samples agree too): over solved
+    samples, injected failures (the fallback), a non-finite measurement and both targets."""
+    design, plant = case
+    fail = {5, 6}
+    full = TrackingMPC(design, plant, fail_at=fail)
+    brief = TrackingMPC(design, plant, fail_at=fail)
+    w = np.array([0.004, -0.002])
+    seen = set()
+    for yt in TARGETS[:2]:
+        full.reset()
+        brief.reset()
+        x = np.array(design.spec.scenario.x0, dtype=float)
+        for k in range(14):
+            xin = np.full_like(x, np.nan) if k == 9 else x
+            a, b = full.step(xin, yt), brief.step_brief(xin, yt)
+            assert b.status is a.status and b.iterations == a.iterations
+            assert np.array_equal(b.u, a.u) and np.array_equal(b.y_s, a.y_s)
+            assert b.solve_time >= 0.0
+            seen.add(a.status)
+            x = plant.step(x, a.u, w)
+    assert {SolveStatus.SOLVED, SolveStatus.FALLBACK_SOLVER_FAILED} <= seen
+    assert SolveStatus.INVALID_INPUT in seen

@@ -1,0 +1,37 @@
+"""Tests of rnmpct_cli.control.solver: the phase-1 problem with compiled derivative
+functions gives the uncompiled one's solution bit for bit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import paper_design
+
+from rnmpct_cli.control import ControllerOptions, TrackingMPC
+from rnmpct_cli.control.jit import CompileState
+from rnmpct_cli.control.solver import Phase1
+
+
+def test_phase1_compiled_derivatives_change_no_bit() -> None:
+    design, plant = paper_design()
+    ctrl = TrackingMPC(design, plant)
+    lay = ctrl.layout
+    fast = Phase1(ctrl.nlp, lay, ctrl.options)
+    slow = Phase1(ctrl.nlp, lay, ControllerOptions(compile=False))
+    assert slow._compile is None
+    if fast._compile is None or fast._compile.result(wait=True) is None:
+        pytest.skip("no C compiler: nothing compiled")
+    assert fast._compile.state is CompileState.READY
+    x0 = np.array(design.spec.scenario.x0, dtype=float)
+    outs = []
+    for p1 in (fast, slow):
+        fun = p1.fresh()  # fast: the compiled functions from here on
+        rows = []
+        for yt in ([0.65, 0.65], [0.35, 0.35]):
+            fun.ins[0][:] = np.concatenate([ctrl._cold_guess(x0), x0, yt])
+            fun()
+            rows.append(fun.outs[0].copy())
+        outs.append(np.array(rows))
+    assert fast._compile is None  # swapped in
+    assert np.isfinite(outs[0]).all()
+    assert outs[0].tobytes() == outs[1].tobytes()
