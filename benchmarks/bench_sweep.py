@@ -10,14 +10,17 @@ Runs, alternately and each as a fresh process (as a user runs it), on
   sweep (``default_workers(100, 400, cores)``: this process and one spawned helper on a
   2-core machine), or ``--workers K``;
 * with ``--baseline DIR`` (another checkout of the package, e.g. ``git archive REV
-  rnmpct_cli | tar -x -C DIR``), the same command run by that code, with its default
-  workers.
+  rnmpct_cli | tar -x -C DIR``), the same two commands run by that code.
 
-Prints, per variant, the median wall and CPU seconds (the process and its workers, from
-``getrusage``), their ratios to the baseline measured in this run, the load average
-before and after (the machine is shared: read the ratios, not the seconds), the issue's
-target (5 s wall for 100 runs x 400 samples) and whether every results file holds the
-same runs as the baseline's, bit for bit (solve times apart: ``runs_identical``).
+Prints, per variant, the median (and smallest) wall and CPU seconds (the process and its
+workers, from ``getrusage``), their ratios to ``--workers 1`` of this code measured in
+this run and, with a baseline, this code's wall against the baseline's at the same
+worker count; the load average before and after (the machine is shared: read the
+ratios, not the seconds), the issue's target (5 s wall for 100 runs x 400 samples) and
+whether every results file holds the same runs as the first's, bit for bit (solve times
+apart: ``runs_identical``). ``--split`` adds where the wall of one run of this code with
+K workers goes (import, load, controller, sweep, write, summary), measured in a fresh
+process as the CLI runs them.
 """
 
 from __future__ import annotations
@@ -61,6 +64,7 @@ def main() -> int:
     ap.add_argument(
         "--workers", type=int, default=None, help="of the second variant (default: the rule's)"
     )
+    ap.add_argument("--split", action="store_true", help="the wall of each phase of one run")
     args = ap.parse_args()
     cores = os.cpu_count() or 1
     workers = args.workers or default_workers(100, 400, cores)  # the full sweep's count
@@ -68,13 +72,15 @@ def main() -> int:
     env = dict(os.environ)
     env.pop("PYTHONPATH", None)
     ours = [sys.executable, "-m", "rnmpct_cli", "simulate", str(ARTIFACT), "--w-grid", *steps]
+    first = "one process (--workers 1)"
     variants = {
-        "one process (--workers 1)": ([*ours, "--workers", "1"], env),
+        first: ([*ours, "--workers", "1"], env),
         f"--workers {workers}": ([*ours, "--workers", str(workers)], env),
     }
     if args.baseline is not None:
         benv = {**env, "PYTHONPATH": str(args.baseline.resolve())}
-        variants["baseline checkout, its default"] = (ours, benv)
+        variants["baseline, --workers 1"] = ([*ours, "--workers", "1"], benv)
+        variants[f"baseline, --workers {workers}"] = ([*ours, "--workers", str(workers)], benv)
     load0 = os.getloadavg()
     times: dict[str, list[tuple[float, float]]] = {k: [] for k in variants}
     with tempfile.TemporaryDirectory() as tmp:
@@ -82,7 +88,7 @@ def main() -> int:
         for _ in range(args.repeat):
             for name, (cmd, e) in variants.items():
                 times[name].append(run([*cmd, "-o", str(outs[name])], e))
-        ref = read_results(outs["one process (--workers 1)"]).runs
+        ref = read_results(outs[first]).runs
         same = {}
         for name, path in outs.items():
             runs = read_results(path).runs
@@ -92,15 +98,66 @@ def main() -> int:
     load1 = os.getloadavg()
     print(f"load average before {load0[0]:.2f}, after {load1[0]:.2f}; cores {os.cpu_count()}")
     print(f"runs: 100 x {args.steps or 400} samples; target {TARGET_S:g} s wall (100 x 400)")
-    base_wall = np.median([w for w, _ in times["one process (--workers 1)"]])
-    base_cpu = np.median([c for _, c in times["one process (--workers 1)"]])
+    base_wall = np.median([w for w, _ in times[first]])
+    base_cpu = np.median([c for _, c in times[first]])
+    med = {}
     for name, ts in times.items():
         wall, cpu = np.median([w for w, _ in ts]), np.median([c for _, c in ts])
+        med[name] = wall
         print(
-            f"{name:32s} wall {wall:7.2f} s (x{wall / base_wall:.3f})  "
-            f"CPU {cpu:7.2f} s (x{cpu / base_cpu:.3f})  same runs: {same[name]}"
+            f"{name:30s} wall {wall:7.2f} s (min {min(w for w, _ in ts):6.2f}, "
+            f"x{wall / base_wall:.3f})  CPU {cpu:7.2f} s (min {min(c for _, c in ts):6.2f}, "
+            f"x{cpu / base_cpu:.3f})  same runs: {same[name]}"
         )
+    if args.baseline is not None:
+        for k in ("1", str(workers)):
+            ours_w = med[first if k == "1" else f"--workers {k}"]
+            ratio = ours_w / med[f"baseline, --workers {k}"]
+            print(f"this code / baseline, --workers {k}: wall x{ratio:.3f}")
+    if args.split:
+        split(workers, args.steps)
     return 0 if all(same.values()) else 1
+
+
+_SPLIT = """
+import time, sys
+t0 = time.perf_counter()
+import rnmpct_cli.cli  # noqa: F401  (what `rnmpct` imports before it parses)
+from rnmpct_cli.io.artifact import file_sha256, load_design
+from rnmpct_cli.sim import Results, expand_schedule, run_sweep, scenario_set, summary, write_results
+from rnmpct_cli.sim import sweep
+t1 = time.perf_counter()
+art, workers, steps, out = sys.argv[1], int(sys.argv[2]), sys.argv[3], sys.argv[4]
+d = load_design(art)
+s = d.spec
+t2 = time.perf_counter()
+sweep._controller_for(art)
+t3 = time.perf_counter()
+total = sum(k for _, k in s.scenario.setpoints)
+scale = 1.0 if steps == "-" else int(steps) / total
+sched = [(y, max(1, round(k * scale))) for y, k in s.scenario.setpoints]
+scen = scenario_set(s, s.scenario.x0, expand_schedule(sched, s.p), w=None, w_grid=True,
+                    w_random=0, w_vertices=0, seed=0)
+res = run_sweep(art, scen, workers=workers)
+t4 = time.perf_counter()
+write_results(out, Results.from_spec(res, s), file_sha256(art), "bench")
+t5 = time.perf_counter()
+rows = [summary(r, d) for r in res]
+t6 = time.perf_counter()
+print(f"import {t1 - t0:.2f}  load {t2 - t1:.2f}  controller {t3 - t2:.2f}  "
+      f"sweep {t4 - t3:.2f}  write {t5 - t4:.2f}  summary {t6 - t5:.2f}  total {t6 - t0:.2f} s")
+"""
+
+
+def split(workers: int, steps: int | None) -> None:
+    """Print the wall of each phase of one sweep with ``workers`` (a fresh process)."""
+    env = dict(os.environ)
+    env.pop("PYTHONPATH", None)
+    with tempfile.TemporaryDirectory() as tmp:
+        args = [str(ARTIFACT), str(workers), "-" if steps is None else str(steps)]
+        cmd = [sys.executable, "-c", _SPLIT, *args, str(Path(tmp) / "s.h5")]
+        done = subprocess.run(cmd, check=True, env=env, cwd=ROOT, capture_output=True, text=True)
+    print(f"split, --workers {workers}: {done.stdout.strip()}")
 
 
 if __name__ == "__main__":
