@@ -45,11 +45,11 @@ ARTIFACT = ROOT / "artifacts" / "four_tank.h5"
 TARGET_S = 5.0
 
 
-def run(cmd: list[str], env: dict[str, str]) -> tuple[float, float]:
+def run(cmd: list[str], env: dict[str, str], cwd: Path) -> tuple[float, float]:
     """(wall, CPU) seconds of one command, its children included."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, env=env, cwd=ROOT, capture_output=True)
+    subprocess.run(cmd, check=True, env=env, cwd=cwd, capture_output=True)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -74,20 +74,27 @@ def main() -> int:
     ours = [sys.executable, "-m", "rnmpct_cli", "simulate", str(ARTIFACT), "--w-grid", *steps]
     first = "one process (--workers 1)"
     variants = {
-        first: ([*ours, "--workers", "1"], env),
-        f"--workers {workers}": ([*ours, "--workers", str(workers)], env),
+        first: ([*ours, "--workers", "1"], env, ROOT),
+        f"--workers {workers}": ([*ours, "--workers", str(workers)], env, ROOT),
     }
     if args.baseline is not None:
-        benv = {**env, "PYTHONPATH": str(args.baseline.resolve())}
-        variants["baseline, --workers 1"] = ([*ours, "--workers", "1"], benv)
-        variants[f"baseline, --workers {workers}"] = ([*ours, "--workers", str(workers)], benv)
+        # run in the baseline's folder: `python -m` puts the working directory first on
+        # sys.path, before PYTHONPATH (from ROOT it would import this checkout)
+        base = args.baseline.resolve()
+        benv = {**env, "PYTHONPATH": str(base)}
+        variants["baseline, --workers 1"] = ([*ours, "--workers", "1"], benv, base)
+        variants[f"baseline, --workers {workers}"] = (
+            [*ours, "--workers", str(workers)],
+            benv,
+            base,
+        )
     load0 = os.getloadavg()
     times: dict[str, list[tuple[float, float]]] = {k: [] for k in variants}
     with tempfile.TemporaryDirectory() as tmp:
         outs = {k: Path(tmp) / f"v{i}.h5" for i, k in enumerate(variants)}
         for _ in range(args.repeat):
-            for name, (cmd, e) in variants.items():
-                times[name].append(run([*cmd, "-o", str(outs[name])], e))
+            for name, (cmd, e, cwd) in variants.items():
+                times[name].append(run([*cmd, "-o", str(outs[name])], e, cwd))
         ref = read_results(outs[first]).runs
         same = {}
         for name, path in outs.items():
