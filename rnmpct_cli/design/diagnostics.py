@@ -184,7 +184,7 @@ def diagnose(design: Design, plant: Plant, shrink: float | None = None) -> Diagn
     zmin = zeta_threshold(spec, A, B) if t.K is None else nan
     if t.K is None:
         lqr = lqr_contraction(spec, A, B) if np.isnan(zmin) else float("nan")
-        advice = _zeta_advice(zmin, lqr, t.lmi_slack, t.slack_rule)
+        advice = _zeta_advice(zmin, lqr, t.lmi_slack, t.contraction_rule)
     else:
         advice = []
     binding = np.zeros((0, spec.p))

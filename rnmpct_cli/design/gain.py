@@ -165,6 +165,15 @@ def solve_gain_lmi(
     inaccuracy misses it (the violated LMIs were in the solve), the LMIs are re-solved
     with a margin ``μ I`` on each Schur block, μ from the miss, up to three times.
 
+    When K is sought and the solve fails numerically (``LMI_INACCURATE`` or
+    ``LMI_SOLVER_FAILURE``) in the box-scaled coordinates, the same LMIs are solved again
+    in the coordinates of :func:`balancing_transform` (an exact change of variables: same
+    feasible set, same optimum; the residuals still checked in the box-scaled ones); the
+    status then ends in ``", in balanced coordinates"``, and a failure there carries its
+    own typed reason and both messages. (The double pendulum of the corpus, sampled at
+    20 ms: cond(W) about 2e3 box-scaled, the solver's points miss by 1e-4 to 0.2 at every
+    ζ; balanced, cond(W) about 5 and ``optimal`` from ζ = 0.9.)
+
     Parameters
     ----------
     A : (N, n, n) array
@@ -213,7 +222,8 @@ def solve_gain_lmi(
         or of a relaxation of it, when no factorisation finds a solution),
         ``LMI_SOLVER_FAILURE`` (numerically ill-conditioned: the solver stopped with
         neither a solution nor a certificate) or ``LMI_INACCURATE``
-        (the solver's points keep violating the LMIs after the margin re-solves).
+        (the solver's points keep violating the LMIs after the margin re-solves), in both
+        coordinates when K is sought.
     """
     if formulation not in ("auto", "full", "active"):
         raise ValueError(f"formulation must be auto, full or active, got {formulation!r}")
@@ -229,21 +239,94 @@ def solve_gain_lmi(
     if nominal is not None:
         Qn, Rn, zn = nominal
         lmi.nominal = (Qn * np.outer(Dx, Dx), Rn * np.outer(Du, Du), float(zn))
-    N, n, m = Bt.shape
-    full = formulation == "full" or (formulation == "auto" and lmi_rows(n, m, N) <= FULL_ROWS_LIMIT)
-    if full:
+    try:
+        Wt, Yt, status = _solve_formulation(lmi, formulation)
+    except DesignError as exc:
+        if exc.reason is DesignFailure.LMI_INFEASIBLE or Kf is not None:
+            # with K given (P alone: the tube gain's blends) a numerical failure stays one;
+            # the blend of :func:`_tube_gain_and_weight` then takes the next, smaller step
+            raise
+        # numerically ill-conditioned in the box-scaled coordinates: the same LMIs in the
+        # coordinates balanced by the Riccati solution (an exact change of variables)
+        T = balancing_transform(At, Bt, Qt, Rt)
+        if T is None:
+            raise
+        bal = lmi.transformed(T)
         try:
-            Wt, Yt, status = lmi.solve_full()
-        except DesignError as exc:
-            if formulation == "full" or exc.reason is DesignFailure.LMI_INFEASIBLE:
-                raise
-            Wt, Yt, status = lmi.solve_active()
-    else:
-        Wt, Yt, status = lmi.solve_active()
+            Wz, Yz, status = _solve_formulation(bal, formulation)
+        except DesignError as again:
+            raise DesignError(
+                f"{exc}; in coordinates balanced by the Riccati solution: {again}",
+                again.reason,
+            ) from None
+        Wt, Yt = T @ Wz @ T.T, Yz @ T.T
+        status += ", in balanced coordinates"
     K = Yt @ np.linalg.inv(Wt) * Du[:, None] / Dx[None, :]
     P = np.linalg.inv(Wt) / np.outer(Dx, Dx)
     logdet_W = float(np.linalg.slogdet(Wt)[1] + 2 * np.log(Dx).sum())
     return K, 0.5 * (P + P.T), logdet_W, status
+
+
+def _solve_formulation(lmi: _ScaledLMI, formulation: str) -> tuple[np.ndarray, np.ndarray, str]:
+    """``W, Y, status`` of ``lmi`` by :func:`solve_gain_lmi`'s ``formulation`` rule."""
+    N, n, m = lmi.B.shape
+    full = formulation == "full" or (formulation == "auto" and lmi_rows(n, m, N) <= FULL_ROWS_LIMIT)
+    if not full:
+        return lmi.solve_active()
+    try:
+        return lmi.solve_full()
+    except DesignError as exc:
+        if formulation == "full" or exc.reason is DesignFailure.LMI_INFEASIBLE:
+            raise
+        return lmi.solve_active()
+
+
+def balancing_transform(
+    A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray
+) -> np.ndarray | None:
+    """The change of coordinates ``x = T z`` in which the LQR's weight is a multiple of I.
+
+    ``T = c P_∞^{-1/2}`` with ``P_∞`` the stabilising solution of the discrete Riccati
+    equation of ``(Q, R)`` at the linearisation nearest the mean of ``(A_j, B_j)``, and ``c``
+    the largest scale with ``(T Tᵀ)_ii <= 1`` (the unit ball of z fits the unit box). In z the
+    LMIs' solution is near a multiple of I instead of an ellipsoid with axes 10^3 apart (a
+    plant sampled fast, e.g. the double pendulum at 20 ms: cond(W) 2e3 in the box-scaled
+    coordinates, ~5 in these), which interior-point solvers solve to full accuracy.
+
+    Parameters
+    ----------
+    A : (N, n, n) array
+        Linearisations ``f_x`` (already scaled by the box).
+    B : (N, n, m) array
+        Linearisations ``f_u``.
+    Q : (n, n) array
+        State weight.
+    R : (m, m) array
+        Input weight.
+
+    Returns
+    -------
+    (n, n) array or None
+        T, or None when the Riccati equation has no stabilising positive definite solution.
+    """
+    from scipy.linalg import solve_discrete_are
+
+    j = _central(A, B)
+    try:
+        P = solve_discrete_are(A[j], B[j], Q, R)
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    e, V = np.linalg.eigh(0.5 * (P + P.T))
+    if not np.all(np.isfinite(e)) or e.min() <= 0:
+        return None
+    T = (V / np.sqrt(e)) @ V.T
+    return T / np.sqrt(np.max(np.diag(T @ T.T)))
+
+
+def _central(A: np.ndarray, B: np.ndarray) -> int:
+    """Index of the linearisation nearest the mean of the flattened ``(A_j, B_j)``."""
+    Z = np.concatenate([A.reshape(len(A), -1), B.reshape(len(B), -1)], axis=1)
+    return int(np.argmin(np.linalg.norm(Z - Z.mean(axis=0), axis=1)))
 
 
 class _ScaledLMI:
@@ -267,9 +350,40 @@ class _ScaledLMI:
         # Clarabel's chordal decomposition: on first; after a numerical failure the other
         # setting is tried and, when it succeeds, kept for the later solves of this problem
         self.chordal = True
+        # in transformed coordinates x = T z (:meth:`transformed`): T, and the LMIs in the
+        # coordinates x where the residuals are checked
+        self.T: np.ndarray | None = None
+        self.outer: _ScaledLMI | None = None
+
+    def transformed(self, T: np.ndarray) -> _ScaledLMI:
+        """The same LMIs in the coordinates ``z`` with ``x = T z`` (T invertible (n, n)).
+
+        ``A_z = T⁻¹ A T``, ``B_z = T⁻¹ B``, ``Q_z = Tᵀ Q T``, ``K_z = K T``; with
+        ``W_x = T W_z Tᵀ``, ``Y_x = Y_z Tᵀ`` the Schur blocks are congruent (same inertia),
+        the input fit is unchanged, the state fit becomes ``(T W_z Tᵀ)_ii <= 1`` and
+        ``log det W_x = log det W_z + 2 log |det T|``: the same problem and optimum. The
+        residuals are checked in x (:meth:`residuals`).
+        """
+        Ti = np.linalg.inv(T)
+        A = Ti[None] @ self.A @ T[None]
+        B = Ti[None] @ self.B
+        Kf = None if self.K_fixed is None else self.K_fixed @ T
+        z = _ScaledLMI(A, B, T.T @ self.Q @ T, self.R, self.zeta_lmi, self.zeta, Kf)
+        if self.nominal is not None:
+            Qn, Rn, zn = self.nominal
+            z.nominal = (T.T @ Qn @ T, Rn, zn)
+        z.T, z.outer, z.chordal = T, self, self.chordal
+        return z
+
+    def _outer_point(self, W: np.ndarray, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.T is None:
+            return W, Y
+        return self.T @ W @ self.T.T, Y @ self.T.T
 
     def residuals(self, W: np.ndarray, Y: np.ndarray) -> np.ndarray:
         """(N,) worst of the contraction and decrease residuals of the LMIs asked for."""
+        if self.outer is not None:
+            return self.outer.residuals(*self._outer_point(W, Y))
         P = np.linalg.inv(W)
         c, d = lmi_residuals(Y @ P, 0.5 * (P + P.T), self.A, self.B, self.Q, self.R, self.zeta_lmi)
         return np.maximum(c, d)
@@ -278,6 +392,8 @@ class _ScaledLMI:
         """Worst residual of the nominal LMIs at ``idx`` (inf without nominal LMIs)."""
         if self.nominal is None:
             return float("inf")
+        if self.outer is not None:
+            return self.outer.nominal_miss(*self._outer_point(W, Y), idx)
         Qn, Rn, zn = self.nominal
         P = np.linalg.inv(W)
         c, d = lmi_residuals(Y @ P, 0.5 * (P + P.T), self.A[idx], self.B[idx], Qn, Rn, zn)
@@ -375,7 +491,10 @@ class _ScaledLMI:
                 ]
             )
             cons += [c >> I2, d >> I4] if mu > 0 else [c >> 0, d >> 0]
-        fit = [W[i, i] <= 1.0 for i in range(n)]
+        if self.T is None:
+            fit = [W[i, i] <= 1.0 for i in range(n)]
+        else:  # (T W Tᵀ)_ii = t_iᵀ W t_i
+            fit = [cp.sum(cp.multiply(np.outer(t, t), W)) <= 1.0 for t in self.T]
         for i in range(m):
             fit.append(cp.bmat([[np.ones((1, 1)), Y[i : i + 1, :]], [Y[i : i + 1, :].T, W]]) >> 0)
         prob = cp.Problem(cp.Maximize(cp.log_det(W)), cons + fit)
@@ -481,11 +600,108 @@ def solve_design_lmi(
         zeta,
         0.5 * (spec.x_max - spec.x_min),
         0.5 * (spec.u_max - spec.u_min),
-        spec.design.terminal.slack_rule.contraction_slack(zeta, slack),
+        spec.design.terminal.contraction_rule.contraction_slack(zeta, slack),
         formulation=formulation,
         K_fixed=K_fixed,
         nominal=(spec.Q, spec.R, zeta),
     )
+
+
+ZETA_FRACTIONS = (0.5, 0.35, 0.2, 0.65, 0.8)
+"""Fractions θ of the LQR closed loops' decay rate that the automatic contraction factors
+ask (:func:`zeta_candidates`), in the order tried: the middle first, then slower
+(larger ζ, an easier LMI), then faster."""
+
+FALLBACK_ZETAS = (0.8, 0.85, 0.9, 0.75, 0.7)
+"""The contraction factors tried when the plant gives no reference (no stabilising LQR
+solution at some linearisation)."""
+
+
+def lqr_spectral_radius(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> float:
+    """ρ_K: the largest spectral radius of the LQR closed loops ``A_j + B_j K_j``.
+
+    ``K_j = −(R + B_jᵀ P_j B_j)⁻¹ B_jᵀ P_j A_j`` with ``P_j`` the stabilising solution of the
+    discrete Riccati equation of ``(Q, R)`` at ``(A_j, B_j)``.
+
+    Parameters
+    ----------
+    A : (N, n, n) array
+        Linearisations ``f_x``.
+    B : (N, n, m) array
+        Linearisations ``f_u``.
+    Q : (n, n) array
+        State weight.
+    R : (m, m) array
+        Input weight.
+
+    Returns
+    -------
+    float
+        ``max_j ρ(A_j + B_j K_j)``, ``nan`` when some Riccati equation has no stabilising
+        solution (or N = 0).
+    """
+    from scipy.linalg import solve_discrete_are
+
+    if len(A) == 0:
+        return float("nan")
+    worst = 0.0
+    for a, b in zip(A, B, strict=True):
+        try:
+            P = solve_discrete_are(a, b, Q, R)
+        except (np.linalg.LinAlgError, ValueError):
+            return float("nan")
+        K = -np.linalg.solve(R + b.T @ P @ b, b.T @ P @ a)
+        worst = max(worst, float(np.abs(np.linalg.eigvals(a + b @ K)).max()))
+    return worst if np.isfinite(worst) and worst < 1 else float("nan")
+
+
+def zeta_candidates(rho_K: float) -> tuple[float, ...]:
+    """The contraction factors tried when the spec gives no ``design.terminal.zeta``.
+
+    The contraction LMI ``A_Kᵀ P A_K ⪯ ζ P`` needs ``ζ >= ρ(A_K)²``; the LQR closed loops
+    (:func:`lqr_spectral_radius`) give the reference ``ρ_K²``. The candidates
+    ``ζ_k = ρ_K^(2 θ_k)``, θ in :data:`ZETA_FRACTIONS`, lie in ``(ρ_K², 1)`` and ask the
+    fraction θ_k of the LQR's decay rate ``−2 ln ρ_K / T_s`` per unit time: the same
+    candidates at any sampling time (sampled k times faster, ρ_K becomes ``ρ_K^(1/k)`` and
+    each ζ_k becomes ``ζ_k^(1/k)``), where a fixed list (0.8 per sample) asks the
+    impossible of a fast-sampled plant.
+
+    Parameters
+    ----------
+    rho_K : float
+        ρ_K in [0, 1); not finite: :data:`FALLBACK_ZETAS`.
+
+    Returns
+    -------
+    tuple of float
+        The candidates in (0, 1), in the order tried.
+    """
+    if not (np.isfinite(rho_K) and 0 <= rho_K < 1):
+        return FALLBACK_ZETAS
+    r2 = max(float(rho_K), 1e-3) ** 2
+    return tuple(float(r2**theta) for theta in ZETA_FRACTIONS)
+
+
+def plant_zetas(plant: Plant, ys: np.ndarray) -> tuple[tuple[float, ...], float]:
+    """:func:`zeta_candidates` of the linearisations at the steady states of ``ys``.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant (its spec gives Q, R, X, U).
+    ys : (N, p) array
+        Steady outputs (the LMI grid of the candidate region).
+
+    Returns
+    -------
+    zetas : tuple of float
+        The candidates.
+    rho_K : float
+        :func:`lqr_spectral_radius` there (``nan``: the fallback list).
+    """
+    _, A, B = steady_linearisations(plant, ys)
+    rho = lqr_spectral_radius(A, B, plant.spec.Q, plant.spec.R)
+    return zeta_candidates(rho), rho
 
 
 def steady_linearisations(

@@ -30,7 +30,7 @@ from ..model.plant import Plant, build_plant, discretisation_error
 from ..model.spec import PlantSpec, TubeGainMode
 from ..sets.polytope import region_grid
 from .explain import explain_empty_tubes
-from .gain import design_gain
+from .gain import design_gain, plant_zetas
 from .level import terminal_level
 from .lipschitz import compute_lipschitz
 from .setpoints import Report, setpoint_design, steady_margins
@@ -60,7 +60,8 @@ def step_gain(
     plant : Plant
         The plant.
     zeta : float or None
-        Contraction factor ζ; None: the first of ``design.terminal.zeta``.
+        Contraction factor ζ; None: the first of ``design.terminal.zeta`` (or of
+        :func:`~.gain.plant_zetas` when the spec gives none).
     tube : bool or None
         Re-choose K for the tube (:func:`~.tube_gain.tube_gain`) and P for it; None: when
         ``design.terminal.tube_gain`` is ``lp``.
@@ -73,12 +74,13 @@ def step_gain(
     spec = design.spec
     t = spec.design.terminal
     sp = spec.design.setpoints
-    z = t.zeta[0] if zeta is None else zeta
+    ys_lmi = region_grid(sp.region_min, sp.region_max, t.lmi_grid)
+    z = zeta if zeta is not None else (spec_zetas(spec, plant)[0])[0]
     if tube is None:
         tube = t.tube_gain is TubeGainMode.LP
     gain = design_gain(
         plant,
-        region_grid(sp.region_min, sp.region_max, t.lmi_grid),
+        ys_lmi,
         region_grid(sp.region_min, sp.region_max, t.check_grid),
         z,
         t.K,
@@ -87,6 +89,31 @@ def step_gain(
         tube=tube,
     )
     return replace(design, gain=gain, lipschitz=None, tubes=None, setpoints=None, level=None)
+
+
+def spec_zetas(spec: PlantSpec, plant: Plant) -> tuple[tuple[float, ...], float]:
+    """The contraction factors to try: ``design.terminal.zeta``, or when the spec gives none
+    :func:`~.gain.plant_zetas` over the LMI grid of the candidate region.
+
+    Parameters
+    ----------
+    spec : PlantSpec
+        The spec (its region and ``design.terminal``).
+    plant : Plant
+        Its plant.
+
+    Returns
+    -------
+    zetas : tuple of float
+        The candidates, in the order tried.
+    rho_K : float
+        The LQR closed loops' spectral radius they come from (``nan`` when the spec gives
+        ζ or the plant gives no reference).
+    """
+    t, sp = spec.design.terminal, spec.design.setpoints
+    if t.zeta is not None:
+        return tuple(t.zeta), float("nan")
+    return plant_zetas(plant, region_grid(sp.region_min, sp.region_max, t.lmi_grid))
 
 
 def step_lipschitz(
@@ -415,8 +442,16 @@ def design_all(
     opts = spec.design
     tries = max_tries or opts.max_tries
     t = opts.terminal
+    zetas, rho_K = spec_zetas(spec, plant)
+    if t.zeta is None:
+        how = (
+            f"from the LQR closed loops' spectral radius rho_K = {rho_K:.6g}"
+            if np.isfinite(rho_K)
+            else "the fixed list (no stabilising LQR solution at some linearisation)"
+        )
+        report(f"zeta candidates {', '.join(f'{z:.4g}' for z in zetas)}: {how}")
     att = Attempt(
-        tuple(t.zeta) if t.K is None else (t.zeta[0],),
+        zetas if t.K is None else zetas[:1],
         0,
         spec.horizon,
         (opts.setpoints.region_min.copy(), opts.setpoints.region_max.copy()),

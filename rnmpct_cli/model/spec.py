@@ -186,19 +186,30 @@ class SlackRule(Enum):
 @dataclass(frozen=True, eq=False)
 class TerminalOptions:
     """``design.terminal`` (Algorithm ``alg:terminal_ingredients``); ``rho``, ``K``, ``P``
-    None: computed; ``tube_gain`` when K is chosen for the tube (:class:`TubeGainMode`),
-    ``slack_rule`` how ``lmi_slack`` tightens the contraction (:class:`SlackRule`)."""
+    None: computed; ``zeta`` None: chosen from the plant
+    (:func:`~rnmpct_cli.design.gain.zeta_candidates`); ``tube_gain`` when K is chosen for
+    the tube (:class:`TubeGainMode`), ``slack_rule`` how ``lmi_slack`` tightens the
+    contraction (:class:`SlackRule`; None: :attr:`contraction_rule`)."""
 
-    zeta: tuple[float, ...] = (0.8, 0.85, 0.9, 0.75, 0.7)
+    zeta: tuple[float, ...] | None = None
     lmi_grid: int = 9
     check_grid: int = 31
     rho_samples: int = 4000
     lmi_slack: float = 0.1
     tube_gain: TubeGainMode = TubeGainMode.AUTO
-    slack_rule: SlackRule = SlackRule.LINEAR
+    slack_rule: SlackRule | None = None
     rho: float | None = None
     K: np.ndarray | None = None
     P: np.ndarray | None = None
+
+    @property
+    def contraction_rule(self) -> SlackRule:
+        """The slack rule in force: ``slack_rule``, or when the spec gives none, ``POWER``
+        with the contraction factors chosen from the plant (``zeta`` None; invariant under
+        the sampling time, like the candidates) and ``LINEAR`` with the spec's own ζ."""
+        if self.slack_rule is not None:
+            return self.slack_rule
+        return SlackRule.POWER if self.zeta is None else SlackRule.LINEAR
 
 
 @dataclass(frozen=True, eq=False)
@@ -535,8 +546,11 @@ SPEC_FIELDS: tuple[SpecField, ...] = (
     SpecField(
         "design.terminal.zeta",
         "number | list of numbers in (0, 1)",
-        "Contraction factors ζ of the LMI, tried in turn.",
-        default=_default(TerminalOptions.zeta),
+        "Contraction factors ζ of the LMI, tried in turn. Not given: from the plant, "
+        "ζ_k = ρ_K^(2 θ_k), θ = 0.5, 0.35, 0.2, 0.65, 0.8 of the decay rate of the LQR closed "
+        "loops (ρ_K their largest spectral radius over the LMI's linearisations), the same "
+        "per unit time at any sampling time.",
+        default="from the plant",
     ),
     SpecField(
         "design.terminal.lmi_grid",
@@ -568,7 +582,7 @@ SPEC_FIELDS: tuple[SpecField, ...] = (
         "'linear' or 'power'",
         "How lmi_slack tightens the contraction: 'linear' ζ (1 - s/5), 'power' ζ^(1 + s/5) "
         "(the same margin at any sampling time).",
-        default=_default(TerminalOptions.slack_rule),
+        default="'power' when ζ is from the plant, else 'linear'",
     ),
     SpecField(
         "design.terminal.tube_gain",

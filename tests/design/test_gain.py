@@ -197,7 +197,8 @@ def test_lmi_failures_carry_a_typed_reason(spec, plant) -> None:
 
 def test_a_solver_that_gives_up_is_ill_conditioned_not_infeasible(spec, plant, monkeypatch):
     """Clarabel's NumericalError / InsufficientProgress (cvxpy's SolverError): both chordal
-    settings are tried, then LMI_SOLVER_FAILURE, never LMI_INFEASIBLE; no other solver."""
+    settings are tried, in the box-scaled and then in the balanced coordinates, then
+    LMI_SOLVER_FAILURE, never LMI_INFEASIBLE; no other solver."""
     import cvxpy as cp
 
     calls = []
@@ -211,9 +212,9 @@ def test_a_solver_that_gives_up_is_ill_conditioned_not_infeasible(spec, plant, m
     with pytest.raises(DesignError) as info:
         solve_design_lmi(spec, A, B, 0.85, 0.1, formulation="full")
     assert info.value.reason is DesignFailure.LMI_SOLVER_FAILURE
-    assert "ill-conditioned" in str(info.value)
-    assert [c["solver"] for c in calls] == [cp.CLARABEL, cp.CLARABEL]
-    assert [c["chordal_decomposition_enable"] for c in calls] == [True, False]
+    assert "ill-conditioned" in str(info.value) and "balanced by the Riccati" in str(info.value)
+    assert [c["solver"] for c in calls] == [cp.CLARABEL] * 4
+    assert [c["chordal_decomposition_enable"] for c in calls] == [True, False] * 2
 
 
 def test_lmi_rows_count_the_psd_triangles() -> None:

@@ -297,7 +297,8 @@ def test_tube_gain_auto_is_the_default_and_lp_applies_to_a_single_step(pendulum_
     assert lp.design.terminal.tube_gain is TubeGainMode.LP
     power = parse_spec(text.replace("lmi_slack: 0.1}", "lmi_slack: 0.1, slack_rule: power}"))
     assert power.design.terminal.slack_rule.value == "power"
-    assert parse_spec(text).design.terminal.slack_rule.value == "linear"
+    assert parse_spec(text).design.terminal.slack_rule is None
+    assert parse_spec(text).design.terminal.contraction_rule.value == "linear"
     plant = build_plant(pendulum_h30)
     d = pipeline.step_gain(pipeline.Design(_with_mode(pendulum_h30, TubeGainMode.LP)), plant)
     assert d.gain.source == "tube"

@@ -73,6 +73,7 @@ def test_the_stated_defaults_are_the_parsed_ones() -> None:
             continue  # no value when absent (K, P, rho: "computed")
         assert _default(obj) == f.default, f.path
         checked += 1
-    # lipschitz 7, terminal 7, setpoints 4, max_tries/max_horizon 2,
+    # lipschitz 7, terminal 5 (zeta and slack_rule: from the plant), setpoints 4,
+    # max_tries/max_horizon 2,
     # integrator/substeps/time_unit 3
-    assert checked == 23
+    assert checked == 21
