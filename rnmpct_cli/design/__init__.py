@@ -19,12 +19,16 @@ from .explain import (
 )
 from .gain import (
     LMI_RTOL,
+    balancing_transform,
     design_gain,
     lmi_residuals,
     lmi_rows,
+    lqr_spectral_radius,
+    plant_zetas,
     solve_design_lmi,
     solve_gain_lmi,
     steady_linearisations,
+    zeta_candidates,
 )
 from .given import design_from_tables
 from .level import (
@@ -39,6 +43,7 @@ from .pipeline import (
     Attempt,
     design_all,
     next_attempt,
+    spec_zetas,
     step_gain,
     step_level,
     step_lipschitz,
@@ -76,6 +81,7 @@ __all__ = [
     "TerminalLevel",
     "TubeGain",
     "Tubes",
+    "balancing_transform",
     "candidate_levels",
     "closed_loop_bound",
     "compute_lipschitz",
@@ -98,13 +104,16 @@ __all__ = [
     "level_limit_from_margins",
     "lmi_residuals",
     "lmi_rows",
+    "lqr_spectral_radius",
     "next_attempt",
     "perturbation_capacity",
+    "plant_zetas",
     "require",
     "scaled_spec",
     "setpoint_design",
     "solve_design_lmi",
     "solve_gain_lmi",
+    "spec_zetas",
     "steady_linearisations",
     "steady_margins",
     "step_gain",
@@ -118,5 +127,6 @@ __all__ = [
     "tube_gain",
     "tube_growth",
     "tube_sequences",
+    "zeta_candidates",
     "zeta_threshold",
 ]

@@ -315,3 +315,128 @@ def test_an_optimum_on_the_slackened_boundary_is_accepted_on_the_nominal_lmis() 
     spec = load_spec(CONFIGS / "corpus" / "kothare_antenna.yaml")
     g = step_gain(Design(spec), build_plant(spec)).gain
     assert g.residual_contraction_vertices <= 1e-7 and g.residual_decrease_vertices <= 1e-7
+
+
+# ------------------------------------------------ contraction factors from the plant
+
+DI_TS = 0.01
+DOUBLE_INTEGRATOR = f"""
+name: double_integrator
+description: a double integrator sampled at 10 ms, no design.terminal.zeta
+states:
+  - {{name: p, unit: m}}
+  - {{name: v, unit: m/s}}
+inputs:
+  - {{name: a, unit: m/s2}}
+perturbations:
+  - {{name: w, unit: m/s2, bound: 0.01}}
+outputs:
+  - {{name: y, unit: m, expr: p}}
+parameters:
+  dt: {DI_TS}
+dynamics:
+  type: discrete
+  next:
+    p: p + dt*v + dt**2/2*(a + w)
+    v: v + dt*(a + w)
+constraints:
+  x: {{min: [-1.0, -1.0], max: [1.0, 1.0]}}
+  u: {{min: [-1.0], max: [1.0]}}
+mpc:
+  horizon: 3
+  Q: [1.0, 1.0]
+  R: [1.0]
+  T: [100.0]
+steady_state:
+  x: {{p: y, v: "0"}}
+  u: {{a: "0"}}
+design:
+  terminal: {{lmi_grid: 3, check_grid: 5}}
+  setpoints:
+    region: {{min: [-0.5], max: [0.5]}}
+"""
+
+
+def _lqr_radius(A, B, Q, R) -> float:
+    """max_j rho(A_j + B_j K_j), K_j from scipy's Riccati solution (independent of gain.py)."""
+    from scipy.linalg import solve_discrete_are
+
+    out = 0.0
+    for a, b in zip(A, B, strict=True):
+        P = solve_discrete_are(a, b, Q, R)
+        K = -np.linalg.inv(R + b.T @ P @ b) @ b.T @ P @ a
+        out = max(out, max(abs(np.linalg.eigvals(a + b @ K))))
+    return out
+
+
+def test_zeta_candidates_come_from_the_lqr_closed_loops() -> None:
+    """zeta_k = rho_K^(2 theta_k) with rho_K the LQR closed loops' largest spectral radius (a
+    hand-written two-vertex plant); in (rho_K^2, 1); sampled k times faster (rho_K^(1/k))
+    each candidate is the k-th root; no stabilising LQR: the fixed list."""
+    A = np.array([[[1.1, 0.2], [0.0, 0.9]], [[1.0, 0.3], [-0.1, 0.95]]])
+    B = np.array([[[0.0], [0.5]], [[0.1], [0.4]]])
+    Q, R = np.diag([1.0, 0.5]), np.array([[2.0]])
+    rho = _lqr_radius(A, B, Q, R)
+    assert gain_module.lqr_spectral_radius(A, B, Q, R) == pytest.approx(rho, rel=1e-9)
+    zetas = gain_module.zeta_candidates(rho)
+    assert zetas == pytest.approx([rho ** (2 * t) for t in (0.5, 0.35, 0.2, 0.65, 0.8)])
+    assert all(rho**2 < z < 1 for z in zetas)
+    k = 4
+    faster = gain_module.zeta_candidates(rho ** (1 / k))
+    assert faster == pytest.approx([z ** (1 / k) for z in zetas], rel=1e-12)
+    B0 = np.zeros_like(B)  # unstable and not stabilisable: no reference
+    assert np.isnan(gain_module.lqr_spectral_radius(A, B0, Q, R))
+    assert gain_module.zeta_candidates(float("nan")) == gain_module.FALLBACK_ZETAS
+
+
+def test_a_plant_sampled_at_10_ms_designs_its_lmi_on_defaults() -> None:
+    """A double integrator at Ts = 10 ms with no design.terminal.zeta: the first candidate is
+    rho_K of the exact discretisation's LQR (theta = 0.5), the power slack rule applies, and
+    the LMI is solved: A_K^T P A_K <= zeta P and the decrease hold at the nominal Q, R."""
+    from rnmpct_cli.design.pipeline import spec_zetas, step_gain
+    from rnmpct_cli.design.types import Design
+    from rnmpct_cli.model.spec import SlackRule, parse_spec
+
+    spec = parse_spec(DOUBLE_INTEGRATOR)
+    assert spec.design.terminal.zeta is None
+    assert spec.design.terminal.contraction_rule is SlackRule.POWER
+    A = np.array([[[1.0, DI_TS], [0.0, 1.0]]])
+    B = np.array([[[DI_TS**2 / 2], [DI_TS]]])
+    rho = _lqr_radius(A, B, spec.Q, spec.R)
+    assert 0.99 < rho < 1  # 0.8 per sample would be a decay of 0.8^100 per second
+    plant = build_plant(spec)
+    zetas, rho_K = spec_zetas(spec, plant)
+    assert zetas[0] == pytest.approx(rho, rel=1e-6)
+    assert rho_K == pytest.approx(rho, rel=1e-6)
+    d = step_gain(Design(spec), plant)
+    g = d.gain
+    assert g.zeta == pytest.approx(rho, rel=1e-6) and g.source == "lmi"
+    AK = A[0] + B[0] @ g.K
+    assert np.linalg.eigvalsh(AK.T @ g.P @ AK - g.zeta * g.P).max() <= LMI_RTOL * np.abs(g.P).max()
+    dec = AK.T @ g.P @ AK - g.P + spec.Q + g.K.T @ spec.R @ g.K
+    assert np.linalg.eigvalsh(dec).max() <= LMI_RTOL * np.abs(g.P).max()
+    assert max(abs(np.linalg.eigvals(AK))) ** 2 <= g.zeta
+
+
+def test_a_numerical_failure_is_solved_again_in_balanced_coordinates(spec, plant, monkeypatch):
+    """When the box-scaled solve fails numerically, the LMIs in the Riccati-balanced
+    coordinates (an exact change of variables) give the same optimum: log det W and K of
+    the undisturbed solve, and the status says where it was solved."""
+    A, B = _vertices(spec, plant, 5)
+    K0, P0, g0, st0 = solve_design_lmi(spec, A, B, 0.85, 0.1, formulation="full")
+    assert "balanced" not in st0
+    real = gain_module._ScaledLMI.solve_full
+
+    def inaccurate_unless_balanced(self):
+        if self.T is None:
+            raise DesignError("terminal LMI: test", DesignFailure.LMI_INACCURATE)
+        return real(self)
+
+    monkeypatch.setattr(gain_module._ScaledLMI, "solve_full", inaccurate_unless_balanced)
+    K1, P1, g1, st1 = solve_design_lmi(spec, A, B, 0.85, 0.1, formulation="full")
+    assert st1.endswith(", in balanced coordinates")
+    assert g1 == pytest.approx(g0, abs=1e-4)
+    np.testing.assert_allclose(K1, K0, rtol=1e-2, atol=1e-3 * np.abs(K0).max())
+    np.testing.assert_allclose(P1, P0, rtol=1e-2, atol=1e-3 * np.abs(P0).max())
+    c, d = lmi_residuals(K1, P1, A, B, spec.Q, spec.R, 0.85)
+    assert max(c.max(), d.max()) <= LMI_RTOL

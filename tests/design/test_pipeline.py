@@ -304,3 +304,30 @@ def test_tube_gain_auto_is_the_default_and_lp_applies_to_a_single_step(pendulum_
     assert d.gain.source == "tube"
     d = pipeline.step_gain(pipeline.Design(pendulum_h30), plant)
     assert d.gain.source == "lmi"
+
+
+def test_without_zeta_in_the_spec_the_tries_take_the_plants_candidates(cheap_spec, monkeypatch):
+    """No design.terminal.zeta: design_all reports and tries the candidates from the LQR
+    closed loops (gain.zeta_candidates), the next one after each numerical LMI failure."""
+    from rnmpct_cli.design.gain import lqr_spectral_radius, steady_linearisations, zeta_candidates
+    from rnmpct_cli.sets.polytope import region_grid
+
+    term = replace(cheap_spec.design.terminal, zeta=None)
+    spec = replace(cheap_spec, design=replace(cheap_spec.design, terminal=term, max_tries=3))
+    plant = build_plant(spec)
+    sp = spec.design.setpoints
+    _, A, B = steady_linearisations(plant, region_grid(sp.region_min, sp.region_max, term.lmi_grid))
+    expected = zeta_candidates(lqr_spectral_radius(A, B, spec.Q, spec.R))
+    tried: list[float] = []
+
+    def failing_gain(design, plant, zeta=None, tube=False):
+        tried.append(zeta)
+        raise DesignError("terminal LMI: test", DesignFailure.LMI_INACCURATE)
+
+    monkeypatch.setattr(pipeline, "step_gain", failing_gain)
+    lines: list[str] = []
+    with pytest.raises(DesignError) as info:
+        design_all(spec, report=lines.append)
+    assert info.value.reason is DesignFailure.LMI_INACCURATE
+    assert tried == list(expected[:3])
+    assert lines[0].startswith("zeta candidates ") and "rho_K" in lines[0]
