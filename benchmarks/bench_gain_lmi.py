@@ -21,7 +21,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rnmpct_cli.design import lmi_rows, solve_design_lmi, steady_linearisations  # noqa: E402
+from rnmpct_cli.design import (  # noqa: E402
+    lmi_rows,
+    solve_design_lmi,
+    spec_zetas,
+    steady_linearisations,
+)
 from rnmpct_cli.errors import DesignError  # noqa: E402
 from rnmpct_cli.model import build_plant, load_spec  # noqa: E402
 from rnmpct_cli.sets.polytope import region_grid  # noqa: E402
@@ -53,7 +58,7 @@ def main() -> None:
         _, A, B = steady_linearisations(
             plant, region_grid(sp.region_min, sp.region_max, t.lmi_grid)
         )
-        zeta = t.zeta[0] if args.zeta is None else args.zeta
+        zeta = spec_zetas(spec, plant)[0][0] if args.zeta is None else args.zeta
         N = len(A)
         t_act, st_act, out_act = _solve(spec, A, B, zeta, "active")
         k = int(st_act.split("active set ")[1].split("/")[0]) if "active set" in st_act else N

@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from rnmpct_cli.design import steady_linearisations, tube_gain  # noqa: E402
-from rnmpct_cli.design.pipeline import step_gain  # noqa: E402
+from rnmpct_cli.design.pipeline import spec_zetas, step_gain  # noqa: E402
 from rnmpct_cli.design.tube_gain import box_jacobians  # noqa: E402
 from rnmpct_cli.design.types import Design  # noqa: E402
 from rnmpct_cli.errors import DesignError  # noqa: E402
@@ -101,7 +101,7 @@ def measure(path: Path, samples: int, starts: int) -> str:
     spec = load_spec(path)
     plant = build_plant(spec)
     K, why = None, ""
-    for zeta in spec.design.terminal.zeta:  # the first zeta of the spec's list that solves
+    for zeta in spec_zetas(spec, plant)[0]:  # the first zeta of the spec's (or plant's) list
         try:
             K = step_gain(Design(spec), plant, zeta, tube=False).gain.K
             break
