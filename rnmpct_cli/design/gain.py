@@ -607,10 +607,12 @@ def solve_design_lmi(
     )
 
 
-ZETA_FRACTIONS = (0.5, 0.35, 0.2, 0.65, 0.8)
+ZETA_FRACTIONS = (0.5, 0.7, 0.9, 0.35, 0.2)
 """Fractions θ of the LQR closed loops' decay rate that the automatic contraction factors
-ask (:func:`zeta_candidates`), in the order tried: the middle first, then slower
-(larger ζ, an easier LMI), then faster."""
+ask (:func:`zeta_candidates`), in the order tried after a failure beyond the LMI: the middle
+first, then faster (smaller ζ: a smaller level is invariant, Ass. 7.5), then slower. After
+a failed LMI the design iteration takes the next larger ζ instead
+(:func:`~.pipeline.next_attempt`)."""
 
 FALLBACK_ZETAS = (0.8, 0.85, 0.9, 0.75, 0.7)
 """The contraction factors tried when the plant gives no reference (no stabilising LQR

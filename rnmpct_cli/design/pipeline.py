@@ -312,7 +312,10 @@ def next_attempt(
       by one with the same ζ (``R(N_p)`` and ``|K| R(N_p)`` shrink with N_p); at N_p = 1 the next
       ζ (another K, another ``L_x``); when none is left, the candidate region shrunk about
       its centre by ``shrink`` at the same horizon.
-    * Otherwise (the LMI, the terminal room, the polytope, the checks): the next ζ while any
+    * The terminal LMI failed (``reason.is_lmi``): the next ζ of the list that is larger
+      than the failed one (the LMIs' feasible set is an interval ``[ζ*, 1)``: a smaller ζ
+      cannot help); when none is left, as below after the last ζ.
+    * Otherwise (the terminal room, the polytope, the checks): the next ζ while any
       is left; then the region shrunk by ``shrink``, back to the first ζ, and every second
       try a horizon longer by one (up to ``max_horizon``).
 
@@ -341,7 +344,11 @@ def next_attempt(
         return replace(att, tube=True)
     if tube_bound and att.horizon > 1:
         return replace(att, horizon=att.horizon - 1)
-    if att.zeta_index + 1 < len(att.zetas):
+    if reason.is_lmi:
+        larger = [i for i in range(att.zeta_index + 1, len(att.zetas)) if att.zetas[i] > att.zeta]
+        if larger:
+            return replace(att, zeta_index=larger[0])
+    elif att.zeta_index + 1 < len(att.zetas):
         return replace(att, zeta_index=att.zeta_index + 1)
     lo, hi = att.region
     c = 0.5 * (lo + hi)

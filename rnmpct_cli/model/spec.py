@@ -547,7 +547,7 @@ SPEC_FIELDS: tuple[SpecField, ...] = (
         "design.terminal.zeta",
         "number | list of numbers in (0, 1)",
         "Contraction factors ζ of the LMI, tried in turn. Not given: from the plant, "
-        "ζ_k = ρ_K^(2 θ_k), θ = 0.5, 0.35, 0.2, 0.65, 0.8 of the decay rate of the LQR closed "
+        "ζ_k = ρ_K^(2 θ_k), θ = 0.5, 0.7, 0.9, 0.35, 0.2 of the decay rate of the LQR closed "
         "loops (ρ_K their largest spectral radius over the LMI's linearisations), the same "
         "per unit time at any sampling time.",
         default="from the plant",

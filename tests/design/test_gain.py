@@ -379,7 +379,7 @@ def test_zeta_candidates_come_from_the_lqr_closed_loops() -> None:
     rho = _lqr_radius(A, B, Q, R)
     assert gain_module.lqr_spectral_radius(A, B, Q, R) == pytest.approx(rho, rel=1e-9)
     zetas = gain_module.zeta_candidates(rho)
-    assert zetas == pytest.approx([rho ** (2 * t) for t in (0.5, 0.35, 0.2, 0.65, 0.8)])
+    assert zetas == pytest.approx([rho ** (2 * t) for t in (0.5, 0.7, 0.9, 0.35, 0.2)])
     assert all(rho**2 < z < 1 for z in zetas)
     k = 4
     faster = gain_module.zeta_candidates(rho ** (1 / k))

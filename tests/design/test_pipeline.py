@@ -64,9 +64,24 @@ def test_next_attempt_shrinks_the_region_and_lengthens_every_second_try() -> Non
 
 
 def test_a_diagnosed_zeta_is_tried_next() -> None:
-    att = _attempt(0).with_next_zeta(0.7)
-    assert att.zetas == (0.8, 0.7, 0.85)
-    assert next_attempt(att, DesignFailure.LMI_INACCURATE, 1, 0.5, 12).zeta == 0.7
+    att = _attempt(0).with_next_zeta(0.93)
+    assert att.zetas == (0.8, 0.93, 0.85)
+    assert next_attempt(att, DesignFailure.LMI_INFEASIBLE, 1, 0.5, 12).zeta == 0.93
+
+
+def test_after_a_failed_lmi_only_a_larger_zeta_is_tried() -> None:
+    """The typed reason decides: after an LMI failure the next larger zeta of the list (a
+    smaller one cannot be feasible), else the region shrinks; after a failure beyond the
+    LMI the next zeta in list order, smaller or not."""
+    att = Attempt((0.9, 0.8, 0.95, 0.7), 0, 4, REGION, False)
+    for reason in (r for r in DesignFailure if r.is_lmi):
+        nxt = next_attempt(att, reason, 1, 0.5, 12)
+        assert (nxt.zeta, nxt.region) == (0.95, REGION), reason
+        last = next_attempt(nxt, reason, 1, 0.5, 12)  # only 0.7 < 0.95 left: shrink
+        assert last.zeta_index == 0 and last.region is not REGION, reason
+        np.testing.assert_allclose(last.region[0], [0.45, 0.65])
+    for reason in (DesignFailure.CHECKS_FAILED, DesignFailure.NO_TERMINAL_ROOM):
+        assert next_attempt(att, reason, 1, 0.5, 12).zeta == 0.8, reason
 
 
 def test_empty_tubes_are_typed(pendulum) -> None:
@@ -308,7 +323,7 @@ def test_tube_gain_auto_is_the_default_and_lp_applies_to_a_single_step(pendulum_
 
 def test_without_zeta_in_the_spec_the_tries_take_the_plants_candidates(cheap_spec, monkeypatch):
     """No design.terminal.zeta: design_all reports and tries the candidates from the LQR
-    closed loops (gain.zeta_candidates), the next one after each numerical LMI failure."""
+    closed loops (gain.zeta_candidates), after each LMI failure the next larger one."""
     from rnmpct_cli.design.gain import lqr_spectral_radius, steady_linearisations, zeta_candidates
     from rnmpct_cli.sets.polytope import region_grid
 
@@ -329,5 +344,7 @@ def test_without_zeta_in_the_spec_the_tries_take_the_plants_candidates(cheap_spe
     with pytest.raises(DesignError) as info:
         design_all(spec, report=lines.append)
     assert info.value.reason is DesignFailure.LMI_INACCURATE
-    assert tried == list(expected[:3])
+    # theta = 0.5, 0.7, 0.9, 0.35, 0.2: after 0.5 the larger zetas are those of 0.35 and 0.2
+    assert expected[0] < expected[3] < expected[4] and max(expected[1:3]) < expected[0]
+    assert tried == [expected[0], expected[3], expected[4]]
     assert lines[0].startswith("zeta candidates ") and "rho_K" in lines[0]
