@@ -19,12 +19,16 @@ from .explain import (
 )
 from .gain import (
     LMI_RTOL,
+    balancing_transform,
     design_gain,
     lmi_residuals,
     lmi_rows,
+    lqr_spectral_radius,
+    plant_zetas,
     solve_design_lmi,
     solve_gain_lmi,
     steady_linearisations,
+    zeta_candidates,
 )
 from .given import design_from_tables
 from .horizon import HorizonChoice, invariance_horizon
@@ -42,6 +46,7 @@ from .pipeline import (
     design_all,
     finished_failure,
     next_attempt,
+    spec_zetas,
     step_gain,
     step_level,
     step_lipschitz,
@@ -81,6 +86,7 @@ __all__ = [
     "TerminalLevel",
     "TubeGain",
     "Tubes",
+    "balancing_transform",
     "candidate_levels",
     "closed_loop_bound",
     "compute_lipschitz",
@@ -106,13 +112,16 @@ __all__ = [
     "level_limit_from_margins",
     "lmi_residuals",
     "lmi_rows",
+    "lqr_spectral_radius",
     "next_attempt",
     "perturbation_capacity",
+    "plant_zetas",
     "require",
     "scaled_spec",
     "setpoint_design",
     "solve_design_lmi",
     "solve_gain_lmi",
+    "spec_zetas",
     "steady_linearisations",
     "steady_margins",
     "step_gain",
@@ -126,6 +135,7 @@ __all__ = [
     "tube_gain",
     "tube_growth",
     "tube_sequences",
+    "zeta_candidates",
     "zeta_eff",
     "zeta_threshold",
 ]

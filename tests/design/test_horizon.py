@@ -28,11 +28,15 @@ from rnmpct_cli.model.spec import InvarianceRetry, PlantSpec, load_spec
 from rnmpct_cli.verify import failed_checks
 
 SCALE = 0.0683  # of the source's w_bar: N_p = 5 fails Ass. 7.5 (docs/corpus.md)
+#: the contraction factors fixed (the spec gives none, so the plant's would be tried): the
+#: measured premise above is that of these
+ZETAS = (0.8, 0.85, 0.9, 0.75, 0.7)
 
 
 def _antenna(retry: InvarianceRetry) -> PlantSpec:
     spec = scaled_spec(load_spec(CONFIGS / "corpus" / "kothare_antenna.yaml"), SCALE)
-    return replace(spec, design=replace(spec.design, invariance_retry=retry))
+    terminal = replace(spec.design.terminal, zeta=ZETAS)
+    return replace(spec, design=replace(spec.design, invariance_retry=retry, terminal=terminal))
 
 
 @pytest.fixture(scope="module")
