@@ -9,8 +9,9 @@ Modules
 -------
 * ``rounding``: outward-rounded array operations on interval bounds (the one toolkit);
 * ``interval``: the interval evaluator of CasADi SX graphs;
-* ``native``: its tape interpreter compiled to C (the same values bit for bit, built
-  once per machine; the numpy interpreter without a C compiler);
+* ``native``: its tape interpreter compiled to C (the same values bit for bit, within a
+  few ulps after ``exp``, ``log`` and powers; built once per machine; the numpy
+  interpreter without a C compiler);
 * ``forms``: mean-value and second-order Taylor enclosures;
 * ``bnb``: the branch-and-bound driver every search below uses;
 * ``branch_and_bound``: ``sup |g_k|`` over a box (Assumption 1, Lipschitz tables);

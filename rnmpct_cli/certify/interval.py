@@ -759,6 +759,9 @@ _NATIVE_RULES: dict[Any, str] = {
     _fabs: "fabs",
     _sign: "sign",
     _inv: "inv",
+    _exp: "exp",
+    _log: "log",
+    _pow: "pow",
     _mul: "mul",
     _fmin: "fmin",
     _fmax: "fmax",
@@ -771,6 +774,8 @@ _NATIVE_STEP_KINDS: dict[int, str] = {
     _S_RSUBC: "rsubc",
     _S_DIVC: "divc",
     _S_RDIVC: "rdivc",
+    _S_POWI: "powi",
+    _S_POWC: "powc",
     _S_ASSIGN: "assign",
     _S_ADD: "add",
     _S_SUB: "sub",
@@ -1170,7 +1175,7 @@ class IntervalEvaluator:
     ) -> tuple[FloatArray, FloatArray, BoolArray, BoolArray]:
         """Flat ``lo``, ``hi``, ``domain``, ``singular`` (N, total_out) of the checked
         inputs, by the C interpreter when allowed and available, else by :meth:`_run`
-        (the same values bit for bit)."""
+        (the same values bit for bit, or within a few ulps after library functions)."""
         tape = self._native if native else None
         if tape is not None:
             dll = native_library()
@@ -1363,7 +1368,8 @@ class IntervalEvaluator:
         native : bool, optional
             Use the compiled interpreter of :mod:`.native` where it is available and
             runs every instruction of the tape (default); False: the numpy interpreter.
-            Both give the same values bit for bit.
+            Both give the same values, bit for bit except after library functions
+            (``exp``, ``log``, powers: within a few ulps, both sound).
 
         Returns
         -------
@@ -1425,7 +1431,8 @@ class IntervalEvaluator:
         native : bool, optional
             Use the compiled interpreter of :mod:`.native` where it is available and
             runs every instruction of the tape (default); False: the numpy interpreter.
-            Both give the same values bit for bit.
+            Both give the same values, bit for bit except after library functions
+            (``exp``, ``log``, powers: within a few ulps, both sound).
 
         Returns
         -------
@@ -1458,7 +1465,8 @@ class IntervalEvaluator:
         native : bool, optional
             Use the compiled interpreter of :mod:`.native` where it is available and
             runs every instruction of the tape (default); False: the numpy interpreter.
-            Both give the same values bit for bit.
+            Both give the same values, bit for bit except after library functions
+            (``exp``, ``log``, powers: within a few ulps, both sound).
 
         Returns
         -------

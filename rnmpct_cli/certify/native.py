@@ -1,5 +1,5 @@
 """A compiled tape interpreter for :class:`~.interval.IntervalEvaluator`: the same interval
-rules, in C, bit for bit.
+rules, in C (bit for bit for the correctly rounded ones).
 
 The numpy interpreter (``IntervalEvaluator._run``) walks the tape in Python and calls a
 few numpy functions per instruction over all N boxes; on the terminal certificates that is
@@ -8,14 +8,15 @@ module holds a small C interpreter of the same decoded tape (:data:`C_SOURCE`): 
 evaluates all N boxes, in blocks of :data:`BLOCK` boxes so that the work vector of a block
 stays in cache, each instruction a tight loop over the block.
 
-Identical results
------------------
-Only instructions whose numpy rule is a fixed sequence of IEEE 754 operations are
-interpreted in C (:data:`NATIVE_KINDS`: ``+ − · /`` and ``sqrt``, all correctly rounded,
-the constant forms, ``neg``, ``sq``, ``fabs``, ``sign``, ``inv``, ``fmin``, ``fmax``,
-inputs, constants, outputs); a tape holding any other instruction (library functions such
-as ``exp``, powers, ``if_else``) keeps the numpy interpreter. Each C rule performs the
-numpy rule's operations in the same order, with
+The rules
+---------
+The C interpreter runs the instructions of :data:`NATIVE_KINDS`: ``+ − · /`` and ``sqrt``
+(correctly rounded), the constant forms, ``neg``, ``sq``, ``fabs``, ``sign``, ``inv``,
+``fmin``, ``fmax``, inputs, constants, outputs, and the library-function rules of
+:data:`LIBM_KINDS`: ``exp``, ``log``, integer powers ``x^n`` (``powi``), real constant
+powers ``x^c`` (``powc``) and ``x^y = exp(y log x)`` (``pow``). A tape holding any other
+instruction (``sin``, ``tanh``, ``if_else``, ...) keeps the numpy interpreter. Each C rule
+performs the numpy rule's operations in the same order, with
 
 * ``nextafter`` done on the bit pattern exactly as ``numpy.nextafter`` (checked on load);
 * ``numpy.minimum`` / ``numpy.maximum`` as ``(a < b || a ≠ a) ? a : b`` /
@@ -23,13 +24,34 @@ numpy rule's operations in the same order, with
   does for signed zeros);
 * the domain and singularity flags of every work slot or-ed as the numpy interpreter does.
 
+Soundness of the library functions: ``exp``, ``log`` and ``pow`` are libm's, which is not
+correctly rounded (glibc documents at most 1 ulp for each on x86_64; numpy may call its own
+SIMD versions instead, of similar accuracy). As in the numpy rules, a monotone function is
+evaluated at the interval's endpoints (``x^n`` of even ``n`` at ``mig`` and ``mag``) and
+the result is widened by a relative ``2⁻⁴⁹`` (at least 8 ulps; ``(n + 8)·2⁻⁵²`` for ``x^n``,
+which also covers CasADi's repeated squaring) plus an absolute ``2⁻¹⁰²¹`` (subnormal results),
+then rounded outward by one ulp: both libm's and numpy's value of each endpoint and the
+exact one lie inside. Domains as in numpy: ``log`` and real powers of a negative part of
+the interval are flagged and bounded on the part inside the domain, poles (``log``, ``pow``
+at 0, ``x^c`` of ``c < 0`` over an interval containing 0) flagged singular.
+
+Checked on load
+---------------
 The library is compiled without floating-point contraction and without fast-math
 (``-ffp-contract=off``, :data:`CFLAGS`), so the compiler keeps every operation as
-written. After loading, the kernel must reproduce the numpy interpreter bit for bit on
-random boxes of a test tape that uses every native rule (bounds, domain and singularity
-flags, with zeros, infinities and signed zeros among the inputs); otherwise it is not
-used. Hence the certificates do not depend on whether a C compiler is present: without
-one (or when the check fails) every tape runs in numpy, with the same values.
+written. After loading, on random boxes (with zeros, infinities and signed zeros among the
+inputs) the kernel must reproduce the numpy interpreter bit for bit on a test tape that uses
+every correctly rounded rule (:func:`check_function`: bounds, domain and singularity flags);
+on a test tape that uses every library-function rule (:func:`libm_check_function`) it must
+have the numpy interpreter's flags and infinite bounds, finite bounds within
+:data:`LIBM_ULPS` floats of numpy's (:func:`libm_agrees`), and contain CasADi's values at
+sampled points of the boxes; otherwise it is not used. Hence the certificates of tapes
+without library functions do not depend on whether a C compiler is present: without one
+(or when the check fails) every tape runs in numpy, with the same values. Tapes with
+library functions give the same certificate run to run and under any load on one machine
+(libm is deterministic, the blocks do not change a box's value) and, where libm and numpy
+call the same functions (as on this x86-64 build without AVX-512), the numpy values bit for
+bit; elsewhere the two may differ by an ulp of a library value, both sound.
 
 Cache: the library is built once per machine (about 3 s), in the cache directory of the
 controller's compiled functions (``$RNMPCT_CACHE_DIR``, else ``$XDG_CACHE_HOME/rnmpct``,
@@ -50,6 +72,7 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
+import numpy.typing as npt
 
 from .._build import c_compiler, cache_dir
 from .rounding import BoolArray, FloatArray
@@ -58,10 +81,15 @@ __all__ = [
     "BLOCK",
     "CFLAGS",
     "C_SOURCE",
+    "LIBM_KINDS",
+    "LIBM_ULPS",
     "NATIVE_KINDS",
     "NativeTape",
     "check_function",
+    "libm_agrees",
+    "libm_check_function",
     "native_library",
+    "ulp_distance",
 ]
 
 #: Boxes per block of the C interpreter (the block's work vector: ``n_work·BLOCK·18`` bytes).
@@ -86,12 +114,17 @@ _OPCODE_NAMES = (
     "fabs",
     "sign",
     "inv",
+    "exp",
+    "log",
+    "powi",
+    "powc",
     "add",
     "sub",
     "div",
     "mul",
     "fmin",
     "fmax",
+    "pow",
     "input",
     "const",
     "output",
@@ -101,6 +134,14 @@ _OPCODE_NAMES = (
 #: tape, the unary and binary rules by the name of their numpy rule).
 NATIVE_KINDS: frozenset[str] = frozenset(_OPCODE_NAMES)
 
+#: The instructions whose rule calls libm (``exp``, ``log``, ``pow``): not correctly rounded,
+#: so the C and numpy results may differ by an ulp of the library value (both are sound).
+LIBM_KINDS: frozenset[str] = frozenset({"exp", "log", "powi", "powc", "pow"})
+
+#: The largest distance in floats between the C and the numpy interpreter's bounds that
+#: the self-check accepts on a tape with library functions (:func:`libm_agrees`).
+LIBM_ULPS = 4
+
 C_SOURCE = r"""
 #include <math.h>
 #include <stdint.h>
@@ -108,7 +149,11 @@ C_SOURCE = r"""
 #include <string.h>
 
 enum { ADDC, MULC, TWICE, SUBC, RSUBC, DIVC, RDIVC, ASSIGN, NEG, SQ, SQRT, FABS, SIGN,
-       INV, ADD, SUB, DIV, MUL, FMIN, FMAX, INPUT, CONST, OUTPUT };
+       INV, EXP, LOG, POWI, POWC, ADD, SUB, DIV, MUL, FMIN, FMAX, POW, INPUT, CONST, OUTPUT };
+
+/* the widening of a library function's result (interval._dn_lib / _up_lib) */
+#define REL 0x1p-49
+#define TINY 0x1p-1021
 
 /* numpy.nextafter(x, +inf), bit for bit, without branches (as rounding.up): +inf -> MAX,
  * -0 -> +0 (same successors), then the integer successor of the pattern: +1 for x >= +0,
@@ -135,6 +180,84 @@ static inline double mig(double l, double h) { return l > 0.0 ? l : (h < 0.0 ? -
 static inline double mag(double l, double h) { return mx(-l, h); }
 static inline double sgn(double x) {
     return x > 0.0 ? 1.0 : (x < 0.0 ? -1.0 : (x == 0.0 ? 0.0 : x));
+}
+
+/* interval._dn_rel / _up_rel: a library result x widened by rel |x| + TINY, then one ulp */
+static inline double dnrel(double x, double rel) { return ndn(x * (1.0 - rel * sgn(x)) - TINY); }
+static inline double uprel(double x, double rel) { return nup(x * (1.0 + rel * sgn(x)) + TINY); }
+
+/* the library-function rules (interval._exp, _log, _powi, _powc, _pow), the same operations
+ * in the same order; exp, log, pow are libm's (within REL = 2^-49, at least 8 ulps, of the
+ * exact value: glibc documents at most 1-2 ulps) */
+static inline void r_exp(double xl, double xh, double *lo, double *hi) {
+    *lo = mx(dnrel(exp(xl), REL), 0.0);
+    *hi = uprel(exp(xh), REL);
+}
+static inline void r_log(double xl, double xh, double *lo, double *hi) {
+    double l = dnrel(log(mx(xl, 0.0)), REL);
+    double h = uprel(log(mx(xh, 0.0)), REL);
+    *lo = l;
+    *hi = mx(h, l);
+}
+/* x^n, n >= 1: widened by (n + 8) ulps of 1 (CasADi's repeated squaring and pow) */
+static inline void r_powi(double xl, double xh, int64_t n, double *lo, double *hi) {
+    double rel = (double)(n + 8) * 0x1p-52, e = (double)n;
+    if (n % 2 == 0) {
+        double mi = mig(xl, xh), ma = mag(xl, xh);
+        *lo = mx(dnrel(pow(mi, e), rel), 0.0);
+        *hi = uprel(pow(ma, e), rel);
+    } else {
+        *lo = dnrel(pow(xl, e), rel);
+        *hi = uprel(pow(xh, e), rel);
+    }
+}
+/* x^c for a finite constant c; *f: the domain flag (x < 0, or x <= 0 for c < 0, for a
+ * non-integer c) */
+static inline void r_powc(double xl, double xh, double c, double *lo, double *hi,
+                          unsigned char *f) {
+    if (c == 0.0) { *lo = 1.0; *hi = 1.0; return; }
+    if (c == 1.0) { *lo = xl; *hi = xh; return; }
+    if (c == 2.0) {
+        double mi = mig(xl, xh), ma = mag(xl, xh);
+        *lo = mx(ndn(mi * mi), 0.0);
+        *hi = nup(ma * ma);
+        return;
+    }
+    if (c == floor(c) && fabs(c) < 0x1p53) {
+        int64_t n = (int64_t)c;
+        if (n > 0) { r_powi(xl, xh, n, lo, hi); return; }
+        double pl, ph;
+        r_powi(xl, xh, -n, &pl, &ph);
+        int z = (pl <= 0.0) && (ph >= 0.0);
+        *lo = z ? -INFINITY : ndn(1.0 / ph);
+        *hi = z ? INFINITY : nup(1.0 / pl);
+        return;
+    }
+    double bl = mx(xl, 0.0), bh = mx(xh, 0.0), l, h;
+    if (c > 0.0) {
+        *f |= (unsigned char)(xl < 0.0);
+        l = mx(dnrel(pow(bl, c), REL), 0.0);
+        h = uprel(pow(bh, c), REL);
+    } else {
+        *f |= (unsigned char)(xl <= 0.0);
+        l = mx(dnrel(pow(bh, c), REL), 0.0);
+        h = uprel(pow(bl, c), REL);
+    }
+    *lo = l;
+    *hi = mx(h, l);
+}
+/* x^y = exp(y log x) for intervals x >= 0 (flagged otherwise), y */
+static inline void r_pow(double xl, double xh, double yl, double yh, double *lo,
+                         double *hi) {
+    double ll, lh;
+    r_log(mx(xl, 0.0), mx(xh, 0.0), &ll, &lh);
+    double p1 = yl * ll, p2 = yl * lh, p3 = yh * ll, p4 = yh * lh;
+    double ml = fmn(fmn(p1, p2), fmn(p3, p4)), mh = fmx(fmx(p1, p2), fmx(p3, p4));
+    if (ml != ml) { ml = 0.0; mh = 0.0; }
+    double l, h;
+    r_exp(ndn(ml), nup(mh), &l, &h);
+    *lo = l != l ? -INFINITY : l;
+    *hi = h != h ? INFINITY : h;
 }
 
 /*
@@ -197,7 +320,7 @@ int rnmpct_tape_run(int n_steps, const int *op, const int *o, const int *a, cons
             const double *al = wl + (size_t)a[k] * block, *ah = wh + (size_t)a[k] * block;
             const unsigned char *af = wf + (size_t)a[k] * block;
             const unsigned char *as = ws + (size_t)a[k] * block;
-            int two = K >= ADD && K <= FMAX;
+            int two = K >= ADD && K <= POW;
             const double *bl = two ? wl + (size_t)b[k] * block : al;
             const double *bh = two ? wh + (size_t)b[k] * block : ah;
             const unsigned char *bf = two ? wf + (size_t)b[k] * block : af;
@@ -260,6 +383,25 @@ int rnmpct_tape_run(int n_steps, const int *op, const int *o, const int *a, cons
                     lo = z ? -INFINITY : ndn(1.0 / xh);
                     hi = z ? INFINITY : nup(1.0 / xl);
                     s |= (unsigned char)z;
+                })
+            case EXP: RULE(r_exp(xl, xh, &lo, &hi);)
+            case LOG:
+                RULE({
+                    f |= (unsigned char)(xl <= 0.0);
+                    s |= (unsigned char)(xl <= 0.0);
+                    r_log(xl, xh, &lo, &hi);
+                })
+            case POWI: RULE(r_powi(xl, xh, (int64_t)cc, &lo, &hi);)
+            case POWC:
+                RULE({
+                    r_powc(xl, xh, cc, &lo, &hi, &f);
+                    if (cc < 0.0) s |= (unsigned char)((xl <= 0.0) && (xh >= 0.0));
+                })
+            case POW:
+                RULE({
+                    f |= (unsigned char)(xl < 0.0);
+                    s |= (unsigned char)(xl <= 0.0);
+                    r_pow(xl, xh, yl, yh, &lo, &hi);
                 })
             case ADD: RULE(lo = ndn(xl + yl); hi = nup(xh + yh);)
             case SUB: RULE(lo = ndn(xl - yh); hi = nup(xh - yl);)
@@ -404,30 +546,168 @@ def check_function() -> ca.Function:
     return ca.Function("native_check", [x], [ca.vertcat(*terms)])
 
 
-def _self_check(dll: ctypes.CDLL) -> bool:
-    """The kernel reproduces the numpy interpreter bit for bit on a tape using every native
-    rule (random boxes with zeros, signed zeros, infinities and sign changes)."""
-    from .interval import IntervalEvaluator
+def libm_check_function() -> ca.Function:
+    """An SX function whose tape uses every library-function rule of the C interpreter
+    (:data:`LIBM_KINDS`: ``exp``, ``log``, integer and real constant powers, ``pow``), for
+    the self-check of :func:`native_library` and the tests.
 
-    ev = IntervalEvaluator(check_function())
-    rng = np.random.default_rng(12345)
-    n = 512
+    Returns
+    -------
+    casadi.Function
+        ``x`` (3) -> one output of 14 entries.
+    """
+    x = ca.SX.sym("x", 3)
+    x0, x1, x2 = x[0], x[1], x[2]
+    terms = [
+        ca.exp(x0),
+        ca.exp(-2.5 * x1),
+        ca.exp(x0 * x2) - x1,
+        ca.log(x1),
+        ca.log(x0 * x0 + 0.5),
+        x0**3,
+        x1**-3,
+        x2 * x2 * x2 * x2 * x2,
+        x0**2.5,
+        x1**-1.5,
+        ca.power(x0, x1),
+        ca.power(x2, x0 * x1),
+        ca.exp(ca.log(x2) * 0.5) / (1.0 + x0 * x0),
+        x0 * ca.exp(-x1 / (x2 * x2 + 1.0)),
+    ]
+    return ca.Function("native_libm_check", [x], [ca.vertcat(*terms)])
+
+
+def ulp_distance(a: FloatArray, b: FloatArray) -> npt.NDArray[np.int64]:
+    """How many floats lie between ``a`` and ``b`` (0: the same value; ``+0`` and ``-0``
+    are the same; an infinity is one step beyond the largest float).
+
+    Parameters
+    ----------
+    a, b : numpy.ndarray
+        Float64 arrays of one shape, without NaN.
+
+    Returns
+    -------
+    numpy.ndarray
+        Same shape, int64 (saturated at ``2**62``; opposite signs at ``2**61`` each).
+    """
+
+    def key(v: FloatArray) -> npt.NDArray[np.int64]:
+        # order-preserving: the magnitude bits, negated for a negative sign (-0 -> 0)
+        i = np.ascontiguousarray(v, dtype=np.float64).view(np.int64)
+        m = i & np.int64(0x7FFF_FFFF_FFFF_FFFF)
+        return np.where(i < 0, -m, m)
+
+    ka, kb = key(a), key(b)
+    cap = np.int64(2**62)
+    with np.errstate(over="ignore"):
+        same = np.abs(ka - kb)  # no overflow where the signs agree
+    half = np.int64(2**61)
+    apart = np.minimum(np.abs(ka), half) + np.minimum(np.abs(kb), half)
+    return np.minimum(np.where((ka < 0) == (kb < 0), same, apart), cap)
+
+
+def _check_boxes(rng: np.random.Generator, n: int, k: int) -> tuple[FloatArray, FloatArray]:
+    """Random boxes with zeros, signed zeros, infinities, subnormals and sign changes."""
     pool = np.array([0.0, -0.0, 1.0, -1.0, 2.5, -3.0, np.inf, -np.inf, 1e-310, -1e-310])
-    lo = rng.uniform(-2.0, 2.0, (n, ev.total_in))
+    lo = rng.uniform(-2.0, 2.0, (n, k))
     lo = np.where(rng.random(lo.shape) < 0.3, rng.choice(pool, lo.shape), lo)
     hi = lo + np.where(rng.random(lo.shape) < 0.3, 0.0, rng.exponential(1.0, lo.shape))
     hi = np.where(np.isnan(hi), np.inf, hi)
     lo = np.where(lo == np.inf, np.finfo(float).max, lo)
     hi = np.where(hi == -np.inf, -np.finfo(float).max, hi)
-    tape = NativeTape.of(ev)
-    if tape is None:
+    return lo, hi
+
+
+def libm_agrees(
+    got: tuple[FloatArray, FloatArray, BoolArray, BoolArray],
+    want: tuple[FloatArray, FloatArray, BoolArray, BoolArray],
+    ulps: int = LIBM_ULPS,
+) -> bool:
+    """Whether the C interpreter's result ``got`` of a tape with library functions agrees
+    with the numpy interpreter's ``want``: the same domain and singularity flags, the same
+    infinite bounds, and finite bounds at most ``ulps`` floats apart.
+
+    Parameters
+    ----------
+    got, want : tuple of numpy.ndarray
+        ``lo``, ``hi`` (N, n_out), ``domain``, ``singular`` (N, n_out, bool).
+    ulps : int
+        The largest distance of two finite bounds, in floats.
+
+    Returns
+    -------
+    bool
+    """
+    glo, ghi, gdom, gsing = got
+    wlo, whi, wdom, wsing = want
+    if not (np.array_equal(gdom, wdom) and np.array_equal(gsing, wsing)):
         return False
-    got = tape.run(dll, lo, hi, True)
-    want = ev.evaluate_flat_detailed(lo, hi, native=False)
-    return got is not None and all(
-        np.array_equal(g.view(np.uint8), w.view(np.uint8))
-        for g, w in zip(got, (want.lo, want.hi, want.domain, want.singular), strict=True)
-    )
+    for g, w in ((glo, wlo), (ghi, whi)):
+        if np.isnan(g).any() or np.isnan(w).any():
+            return False
+        if not np.array_equal(np.isinf(g), np.isinf(w)) or not np.array_equal(
+            g[np.isinf(g)], w[np.isinf(w)]
+        ):
+            return False
+        if (ulp_distance(g, w) > ulps).any():
+            return False
+    return True
+
+
+def _contains_points(
+    fun: ca.Function,
+    got: tuple[FloatArray, FloatArray, BoolArray, BoolArray],
+    lo: FloatArray,
+    hi: FloatArray,
+    rng: np.random.Generator,
+) -> bool:
+    """Whether ``got`` contains CasADi's values of ``fun`` at random points of the finite
+    boxes, wherever the function is defined (no domain flag, finite value)."""
+    glo, ghi, gdom, _ = got
+    fin = np.isfinite(lo).all(axis=1) & np.isfinite(hi).all(axis=1)
+    bl, bh = lo[fin], hi[fin]
+    if bl.shape[0] == 0:
+        return True
+    for _ in range(3):
+        pts = np.clip(bl + rng.random(bl.shape) * (bh - bl), bl, bh)
+        vals = np.asarray(fun.map(pts.shape[0])(pts.T)).T.reshape(pts.shape[0], -1)
+        ok = np.isfinite(vals) & ~gdom[fin]
+        inside = (glo[fin] <= vals) & (vals <= ghi[fin])
+        if not inside[ok].all():
+            return False
+    return True
+
+
+def _self_check(dll: ctypes.CDLL) -> bool:
+    """The kernel reproduces the numpy interpreter bit for bit on a tape using every
+    correctly rounded rule (:func:`check_function`), and on a tape using every library
+    function rule (:func:`libm_check_function`) it has the numpy interpreter's flags, its
+    bounds within :data:`LIBM_ULPS` floats and contains CasADi's values at sampled points
+    (random boxes with zeros, signed zeros, infinities and sign changes)."""
+    from .interval import IntervalEvaluator
+
+    rng = np.random.default_rng(12345)
+    for fun, exact in ((check_function(), True), (libm_check_function(), False)):
+        ev = IntervalEvaluator(fun)
+        lo, hi = _check_boxes(rng, 512, ev.total_in)
+        tape = NativeTape.of(ev)
+        if tape is None:
+            return False
+        got = tape.run(dll, lo, hi, True)
+        if got is None:
+            return False
+        r = ev.evaluate_flat_detailed(lo, hi, native=False)
+        want = (r.lo, r.hi, r.domain, r.singular)
+        if exact:
+            if not all(
+                np.array_equal(g.view(np.uint8), w.view(np.uint8))
+                for g, w in zip(got, want, strict=True)
+            ):
+                return False
+        elif not (libm_agrees(got, want) and _contains_points(fun, got, lo, hi, rng)):
+            return False
+    return True
 
 
 class NativeTape:
