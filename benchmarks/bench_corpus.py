@@ -29,6 +29,7 @@ import os
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -90,6 +91,17 @@ def run_mode(path: Path, mode: TubeGainMode, attempts: int) -> dict:
     }
 
 
+def _progress(lines: list[str]) -> Callable[[str], None]:
+    """A report sink keeping the lines and printing each as it comes (with the time)."""
+    t0 = time.perf_counter()
+
+    def report(line: str) -> None:
+        lines.append(line)
+        print(f"  [{time.perf_counter() - t0:6.0f} s] {line}", flush=True)
+
+    return report
+
+
 def run_plant(path: Path, attempts: int) -> dict:
     """Design, verify and measure the capacity of one spec; a JSON-ready row."""
     spec = load_spec(path)
@@ -97,7 +109,7 @@ def run_plant(path: Path, attempts: int) -> dict:
     lines: list[str] = []
     t0 = time.perf_counter()
     cap = perturbation_capacity(
-        spec, check=failed_checks, max_attempts=attempts, report=lines.append
+        spec, check=failed_checks, max_attempts=attempts, report=_progress(lines)
     )
     t_cap = time.perf_counter() - t0
     first = cap.trials[0]
