@@ -762,6 +762,8 @@ _NATIVE_RULES: dict[Any, str] = {
     _exp: "exp",
     _log: "log",
     _pow: "pow",
+    _sin: "sin",
+    _cos: "cos",
     _mul: "mul",
     _fmin: "fmin",
     _fmax: "fmax",

@@ -14,8 +14,9 @@ The C interpreter runs the instructions of :data:`NATIVE_KINDS`: ``+ − · /`` 
 (correctly rounded), the constant forms, ``neg``, ``sq``, ``fabs``, ``sign``, ``inv``,
 ``fmin``, ``fmax``, inputs, constants, outputs, and the library-function rules of
 :data:`LIBM_KINDS`: ``exp``, ``log``, integer powers ``x^n`` (``powi``), real constant
-powers ``x^c`` (``powc``) and ``x^y = exp(y log x)`` (``pow``). A tape holding any other
-instruction (``sin``, ``tanh``, ``if_else``, ...) keeps the numpy interpreter. Each C rule
+powers ``x^c`` (``powc``), ``x^y = exp(y log x)`` (``pow``), ``sin`` and ``cos``: every
+instruction of the corpus plants' tapes. A tape holding any other instruction (``tan``,
+``tanh``, ``if_else``, ...) keeps the numpy interpreter. Each C rule
 performs the numpy rule's operations in the same order, with
 
 * ``nextafter`` done on the bit pattern exactly as ``numpy.nextafter`` (checked on load);
@@ -24,10 +25,12 @@ performs the numpy rule's operations in the same order, with
   does for signed zeros);
 * the domain and singularity flags of every work slot or-ed as the numpy interpreter does.
 
-Soundness of the library functions: ``exp``, ``log`` and ``pow`` are libm's, which is not
-correctly rounded (glibc documents at most 1 ulp for each on x86_64; numpy may call its own
-SIMD versions instead, of similar accuracy). As in the numpy rules, a monotone function is
-evaluated at the interval's endpoints (``x^n`` of even ``n`` at ``mig`` and ``mag``) and
+Soundness of the library functions: ``exp``, ``log``, ``pow``, ``sin``, ``cos`` are libm's,
+which is not correctly rounded (glibc documents at most 1 ulp for each on x86_64; numpy may
+call its own SIMD versions instead, of similar accuracy). As in the numpy rules, a monotone
+function is evaluated at the interval's endpoints (``x^n`` of even ``n`` at ``mig`` and
+``mag``; ``sin`` and ``cos`` at the endpoints, their extrema ±1 where a multiple of π/2 of
+the right residue may lie inside, with a relative margin of 10⁻¹² on the multiples) and
 the result is widened by a relative ``2⁻⁴⁹`` (at least 8 ulps; ``(n + 8)·2⁻⁵²`` for ``x^n``,
 which also covers CasADi's repeated squaring) plus an absolute ``2⁻¹⁰²¹`` (subnormal results),
 then rounded outward by one ulp: both libm's and numpy's value of each endpoint and the
@@ -41,11 +44,13 @@ The library is compiled without floating-point contraction and without fast-math
 (``-ffp-contract=off``, :data:`CFLAGS`), so the compiler keeps every operation as
 written. After loading, on random boxes (with zeros, infinities and signed zeros among the
 inputs) the kernel must reproduce the numpy interpreter bit for bit on a test tape that uses
-every correctly rounded rule (:func:`check_function`: bounds, domain and singularity flags);
-on a test tape that uses every library-function rule (:func:`libm_check_function`) it must
-have the numpy interpreter's flags and infinite bounds, finite bounds within
-:data:`LIBM_ULPS` floats of numpy's (:func:`libm_agrees`), and contain CasADi's values at
-sampled points of the boxes; otherwise it is not used. Hence the certificates of tapes
+every correctly rounded rule (:func:`check_function`: bounds, domain and singularity flags),
+otherwise it is not used (:func:`native_library`). On a test tape that uses every
+library-function rule (:func:`libm_check_function`) it must have the numpy interpreter's
+flags and infinite bounds, finite bounds within :data:`LIBM_ULPS` floats of numpy's
+(:func:`libm_agrees`), and contain CasADi's values at sampled points of the boxes; otherwise
+tapes with library functions keep the numpy interpreter (:func:`libm_rules_ok`), the others
+still run in C. Hence the certificates of tapes
 without library functions do not depend on whether a C compiler is present: without one
 (or when the check fails) every tape runs in numpy, with the same values. Tapes with
 library functions give the same certificate run to run and under any load on one machine
@@ -88,6 +93,7 @@ __all__ = [
     "check_function",
     "libm_agrees",
     "libm_check_function",
+    "libm_rules_ok",
     "native_library",
     "ulp_distance",
 ]
@@ -118,6 +124,8 @@ _OPCODE_NAMES = (
     "log",
     "powi",
     "powc",
+    "sin",
+    "cos",
     "add",
     "sub",
     "div",
@@ -136,7 +144,7 @@ NATIVE_KINDS: frozenset[str] = frozenset(_OPCODE_NAMES)
 
 #: The instructions whose rule calls libm (``exp``, ``log``, ``pow``): not correctly rounded,
 #: so the C and numpy results may differ by an ulp of the library value (both are sound).
-LIBM_KINDS: frozenset[str] = frozenset({"exp", "log", "powi", "powc", "pow"})
+LIBM_KINDS: frozenset[str] = frozenset({"exp", "log", "powi", "powc", "pow", "sin", "cos"})
 
 #: The largest distance in floats between the C and the numpy interpreter's bounds that
 #: the self-check accepts on a tape with library functions (:func:`libm_agrees`).
@@ -149,7 +157,8 @@ C_SOURCE = r"""
 #include <string.h>
 
 enum { ADDC, MULC, TWICE, SUBC, RSUBC, DIVC, RDIVC, ASSIGN, NEG, SQ, SQRT, FABS, SIGN,
-       INV, EXP, LOG, POWI, POWC, ADD, SUB, DIV, MUL, FMIN, FMAX, POW, INPUT, CONST, OUTPUT };
+       INV, EXP, LOG, POWI, POWC, SIN, COS, ADD, SUB, DIV, MUL, FMIN, FMAX, POW, INPUT, CONST,
+       OUTPUT };
 
 /* the widening of a library function's result (interval._dn_lib / _up_lib) */
 #define REL 0x1p-49
@@ -245,6 +254,35 @@ static inline void r_powc(double xl, double xh, double c, double *lo, double *hi
     }
     *lo = l;
     *hi = mx(h, l);
+}
+/* numpy.mod(b - r, 4.0) >= 0 (npy_divmod: fmod, moved into [0, 4)), then
+ * interval._has_residue: an integer = r mod 4 lies in [a, b] */
+static inline int has_res(double a, double b, double r) {
+    double md = fmod(b - r, 4.0);
+    if (md != 0.0) {
+        if (md < 0.0) md += 4.0;
+    } else {
+        md = 0.0;
+    }
+    return (b - md) >= a;
+}
+/* interval._sincos: sin (rmax 1, rmin 3) or cos (rmax 0, rmin 2) over [xl, xh] in units of
+ * pi/2 (interval._trig_setup: HALF_PI the double nearest pi/2, eps 1e-12 relative) */
+static inline void r_sincos(double xl, double xh, int is_sin, double *lo, double *hi) {
+    const double HALF_PI = 1.5707963267948966, TWO_PI_DN = 6.283185307179585;
+    double fl = is_sin ? sin(xl) : cos(xl), fh = is_sin ? sin(xh) : cos(xh);
+    double l = dnrel(mn(fl, fh), REL), h = uprel(mx(fl, fh), REL);
+    double tl = xl / HALF_PI, th = xh / HALF_PI;
+    double eps = 1e-12 * (1.0 + mx(fabs(tl), fabs(th)));
+    double a = ceil(tl - eps), b = floor(th + eps);
+    int trivial = !isfinite(xl) || !isfinite(xh) || (mx(fabs(xl), fabs(xh)) > 1048576.0) ||
+                  ((xh - xl) >= TWO_PI_DN);
+    int has_max = has_res(a, b, is_sin ? 1.0 : 0.0) || trivial;
+    int has_min = has_res(a, b, is_sin ? 3.0 : 2.0) || trivial;
+    h = has_max ? 1.0 : mn(h, 1.0);
+    l = has_min ? -1.0 : mx(l, -1.0);
+    *lo = l != l ? -INFINITY : l;
+    *hi = h != h ? INFINITY : h;
 }
 /* x^y = exp(y log x) for intervals x >= 0 (flagged otherwise), y */
 static inline void r_pow(double xl, double xh, double yl, double yh, double *lo,
@@ -397,6 +435,8 @@ int rnmpct_tape_run(int n_steps, const int *op, const int *o, const int *a, cons
                     r_powc(xl, xh, cc, &lo, &hi, &f);
                     if (cc < 0.0) s |= (unsigned char)((xl <= 0.0) && (xh >= 0.0));
                 })
+            case SIN: RULE(r_sincos(xl, xh, 1, &lo, &hi);)
+            case COS: RULE(r_sincos(xl, xh, 0, &lo, &hi);)
             case POW:
                 RULE({
                     f |= (unsigned char)(xl < 0.0);
@@ -468,7 +508,8 @@ def _build(lib: Path, cc: str, timeout: float = 120.0) -> bool:
 def native_library() -> ctypes.CDLL | None:
     """The compiled interpreter (built on first use, cached on disk), or ``None`` without a
     C compiler, on a build or load failure, or when it does not reproduce the numpy
-    interpreter bit for bit (:func:`_self_check`).
+    interpreter bit for bit on the correctly rounded rules (:func:`_exact_check`; the
+    library-function rules are checked apart, :func:`libm_rules_ok`).
 
     Returns
     -------
@@ -500,7 +541,21 @@ def native_library() -> ctypes.CDLL | None:
         ctypes.c_int,
         ctypes.c_int,
     ]
-    return dll if _self_check(dll) else None
+    return dll if _exact_check(dll) else None
+
+
+@functools.cache
+def libm_rules_ok() -> bool:
+    """Whether the compiled interpreter is there and its library-function rules
+    (:data:`LIBM_KINDS`) pass their self-check (:func:`_libm_check`); otherwise tapes
+    holding them keep the numpy interpreter (the other tapes still run in C).
+
+    Returns
+    -------
+    bool
+    """
+    dll = native_library()
+    return dll is not None and _libm_check(dll)
 
 
 def check_function() -> ca.Function:
@@ -548,13 +603,13 @@ def check_function() -> ca.Function:
 
 def libm_check_function() -> ca.Function:
     """An SX function whose tape uses every library-function rule of the C interpreter
-    (:data:`LIBM_KINDS`: ``exp``, ``log``, integer and real constant powers, ``pow``), for
-    the self-check of :func:`native_library` and the tests.
+    (:data:`LIBM_KINDS`: ``exp``, ``log``, integer and real constant powers, ``pow``,
+    ``sin``, ``cos``), for the self-check of :func:`libm_rules_ok` and the tests.
 
     Returns
     -------
     casadi.Function
-        ``x`` (3) -> one output of 14 entries.
+        ``x`` (3) -> one output of 18 entries.
     """
     x = ca.SX.sym("x", 3)
     x0, x1, x2 = x[0], x[1], x[2]
@@ -573,6 +628,10 @@ def libm_check_function() -> ca.Function:
         ca.power(x2, x0 * x1),
         ca.exp(ca.log(x2) * 0.5) / (1.0 + x0 * x0),
         x0 * ca.exp(-x1 / (x2 * x2 + 1.0)),
+        ca.sin(x0),
+        ca.cos(x1),
+        ca.sin(3.0 * x2) * ca.cos(x0 - x1),
+        ca.cos(20.0 * x0 * x1),
     ]
     return ca.Function("native_libm_check", [x], [ca.vertcat(*terms)])
 
@@ -679,35 +738,45 @@ def _contains_points(
     return True
 
 
-def _self_check(dll: ctypes.CDLL) -> bool:
-    """The kernel reproduces the numpy interpreter bit for bit on a tape using every
-    correctly rounded rule (:func:`check_function`), and on a tape using every library
-    function rule (:func:`libm_check_function`) it has the numpy interpreter's flags, its
-    bounds within :data:`LIBM_ULPS` floats and contains CasADi's values at sampled points
-    (random boxes with zeros, signed zeros, infinities and sign changes)."""
+def _check_run(
+    dll: ctypes.CDLL, fun: ca.Function, seed: int
+) -> tuple[
+    tuple[FloatArray, FloatArray, BoolArray, BoolArray] | None, object, FloatArray, FloatArray
+]:
+    """The C and the numpy interpreter's results of ``fun`` on random boxes."""
     from .interval import IntervalEvaluator
 
-    rng = np.random.default_rng(12345)
-    for fun, exact in ((check_function(), True), (libm_check_function(), False)):
-        ev = IntervalEvaluator(fun)
-        lo, hi = _check_boxes(rng, 512, ev.total_in)
-        tape = NativeTape.of(ev)
-        if tape is None:
-            return False
-        got = tape.run(dll, lo, hi, True)
-        if got is None:
-            return False
-        r = ev.evaluate_flat_detailed(lo, hi, native=False)
-        want = (r.lo, r.hi, r.domain, r.singular)
-        if exact:
-            if not all(
-                np.array_equal(g.view(np.uint8), w.view(np.uint8))
-                for g, w in zip(got, want, strict=True)
-            ):
-                return False
-        elif not (libm_agrees(got, want) and _contains_points(fun, got, lo, hi, rng)):
-            return False
-    return True
+    ev = IntervalEvaluator(fun)
+    lo, hi = _check_boxes(np.random.default_rng(seed), 512, ev.total_in)
+    tape = NativeTape.of(ev, gate=False)
+    got = None if tape is None else tape.run(dll, lo, hi, True)
+    return got, ev.evaluate_flat_detailed(lo, hi, native=False), lo, hi
+
+
+def _exact_check(dll: ctypes.CDLL) -> bool:
+    """The kernel reproduces the numpy interpreter bit for bit on a tape using every
+    correctly rounded rule (:func:`check_function`: bounds, domain and singularity flags,
+    on random boxes with zeros, signed zeros, infinities and sign changes)."""
+    got, r, _, _ = _check_run(dll, check_function(), 12345)
+    want = (r.lo, r.hi, r.domain, r.singular)  # type: ignore[attr-defined]
+    return got is not None and all(
+        np.array_equal(g.view(np.uint8), w.view(np.uint8)) for g, w in zip(got, want, strict=True)
+    )
+
+
+def _libm_check(dll: ctypes.CDLL) -> bool:
+    """On a tape using every library-function rule (:func:`libm_check_function`) the kernel
+    has the numpy interpreter's flags and infinite bounds, its finite bounds within
+    :data:`LIBM_ULPS` floats (:func:`libm_agrees`), and contains CasADi's values at sampled
+    points of the boxes (random boxes as in :func:`_exact_check`)."""
+    fun = libm_check_function()
+    got, r, lo, hi = _check_run(dll, fun, 54321)
+    want = (r.lo, r.hi, r.domain, r.singular)  # type: ignore[attr-defined]
+    return (
+        got is not None
+        and libm_agrees(got, want)
+        and _contains_points(fun, got, lo, hi, np.random.default_rng(6789))
+    )
 
 
 class NativeTape:
@@ -741,17 +810,23 @@ class NativeTape:
         self.n_work, self.n_in, self.n_out = n_work, n_in, n_out
 
     @classmethod
-    def of(cls, ev: object) -> NativeTape | None:
+    def of(cls, ev: object, gate: bool = True) -> NativeTape | None:
         """The tape of an :class:`~.interval.IntervalEvaluator`, or ``None`` if it holds an
-        instruction outside :data:`NATIVE_KINDS`.
+        instruction outside :data:`NATIVE_KINDS`, or one of :data:`LIBM_KINDS` while those
+        rules failed their self-check (:func:`libm_rules_ok`).
 
         Parameters
         ----------
         ev : IntervalEvaluator
             The evaluator (its ``native_steps()``).
+        gate : bool
+            Ask :func:`libm_rules_ok` for a tape with library functions (False: the
+            self-checks themselves).
         """
         steps = ev.native_steps()  # type: ignore[attr-defined]
         if steps is None:
+            return None
+        if gate and any(st[0] in LIBM_KINDS for st in steps) and not libm_rules_ok():
             return None
         codes = {name: i for i, name in enumerate(_OPCODE_NAMES)}
         op = np.array([codes[s[0]] for s in steps], dtype=np.int32)

@@ -96,13 +96,13 @@ def test_enclosures_contain_sampled_values(name: str) -> None:
     assert (width <= 1e-9 * (1.0 + np.abs(v0))).all()
 
 
-def test_library_functions_and_powers_run_in_c_trigonometry_keeps_numpy() -> None:
+def test_library_functions_and_powers_run_in_c_tanh_keeps_numpy() -> None:
     g = _graphs()
     for name in ("exp", "pow", "cube"):
         steps = IntervalEvaluator(g[name]).native_steps()
         assert steps is not None and {s[0] for s in steps} & LIBM_KINDS
     x = ca.SX.sym("x", 2)
-    assert IntervalEvaluator(ca.Function("t", [x], [ca.sin(x[0]) * x[1]])).native_steps() is None
+    assert IntervalEvaluator(ca.Function("t", [x], [ca.tanh(x[0]) * x[1]])).native_steps() is None
     steps = IntervalEvaluator(g["check"]).native_steps()
     assert steps is not None
     assert {s[0] for s in steps} <= NATIVE_KINDS - LIBM_KINDS
@@ -146,6 +146,13 @@ _LIBM_OPS = {
     "powc2.5": (_X[0] ** 2.5, lambda a, b: np.power(a, 2.5), lambda a, b: a >= 0),
     "powc-1.5": (_X[0] ** -1.5, lambda a, b: np.power(a, -1.5), lambda a, b: a > 0),
     "pow": (ca.power(_X[0], _X[1]), lambda a, b: np.power(a, b), lambda a, b: a > 0),
+    "sin": (ca.sin(_X[0]), lambda a, b: np.sin(a), lambda a, b: np.isfinite(a)),
+    "cos": (ca.cos(_X[0]), lambda a, b: np.cos(a), lambda a, b: np.isfinite(a)),
+    "sincos": (
+        ca.sin(3.0 * _X[0]) * ca.cos(_X[1]),
+        lambda a, b: np.sin(3.0 * a) * np.cos(b),
+        lambda a, b: np.isfinite(a) & np.isfinite(b),
+    ),
 }
 
 
@@ -191,6 +198,9 @@ def test_libm_rule_contains_numpy_and_exact_values_at_points_of_the_box(dll, nam
         "powc2.5": lambda a, b: a ** mp.mpf(2.5),
         "powc-1.5": lambda a, b: a ** mp.mpf(-1.5),
         "pow": lambda a, b: mp.power(a, b),
+        "sin": lambda a, b: mp.sin(a),
+        "cos": lambda a, b: mp.cos(a),
+        "sincos": lambda a, b: mp.sin(3 * a) * mp.cos(b),
     }
     for i in range(0, 4000, 40):
         for a, b in ((lo[i, 0], lo[i, 1]), (hi[i, 0], hi[i, 1]), (lo[i, 0], hi[i, 1])):
@@ -340,3 +350,33 @@ def test_ulp_distance_counts_the_floats_between() -> None:
     assert np.array_equal(ulp_distance(y, x), steps)
     assert ulp_distance(np.array([0.0]), np.array([-0.0]))[0] == 0
     assert ulp_distance(np.array([np.inf]), np.array([np.finfo(float).max]))[0] == 1
+
+
+def test_a_failed_libm_check_keeps_only_library_tapes_in_numpy(dll, monkeypatch) -> None:
+    g = _graphs()
+    assert native.libm_rules_ok()
+    assert NativeTape.of(IntervalEvaluator(g["exp"])) is not None
+    monkeypatch.setattr(native, "libm_rules_ok", lambda: False)
+    assert NativeTape.of(IntervalEvaluator(g["exp"])) is None
+    assert NativeTape.of(IntervalEvaluator(g["exp"]), gate=False) is not None
+    assert NativeTape.of(IntervalEvaluator(g["check"])) is not None
+    ev = IntervalEvaluator(g["pow"])
+    assert ev._native is None  # evaluates in numpy, the same flags
+    lo, hi = _boxes(np.random.default_rng(0), 100, ev.total_in)
+    assert ev.evaluate_flat_detailed(lo, hi).lo.tobytes() == (
+        ev.evaluate_flat_detailed(lo, hi, native=False).lo.tobytes()
+    )
+
+
+def test_sin_cos_enclose_their_extrema(dll) -> None:
+    ev = IntervalEvaluator(ca.Function("t", [_X], [ca.sin(_X[0]), ca.cos(_X[1])]))
+    h = np.pi / 2
+    lo = np.array([[h - 0.1, -0.1], [0.1, 0.1], [-1e7, 3.0], [1.0, 2 * h - 0.1]])
+    hi = np.array([[h + 0.1, 0.1], [0.2, 0.2], [1e7, 3.5], [8.0, 2 * h + 0.1]])
+    r = ev.evaluate_flat_detailed(lo, hi)
+    assert r.hi[0, 0] == 1.0 and r.hi[0, 1] == 1.0  # sin at pi/2, cos at 0
+    assert r.lo[0, 0] > 0.99 and r.lo[0, 1] > 0.99
+    assert 0.09 < r.lo[1, 0] < np.sin(0.1) < np.sin(0.2) < r.hi[1, 0] < 0.2
+    assert (r.lo[2, 0], r.hi[2, 0]) == (-1.0, 1.0)  # a huge box: the trivial enclosure
+    assert r.lo[2, 1] == -1.0 and r.hi[2, 1] < -0.93  # cos over [3, 3.5] holds pi
+    assert (r.lo[3, 0], r.hi[3, 0]) == (-1.0, 1.0) and r.lo[3, 1] == -1.0
