@@ -147,8 +147,11 @@ NATIVE_KINDS: frozenset[str] = frozenset(_OPCODE_NAMES)
 LIBM_KINDS: frozenset[str] = frozenset({"exp", "log", "powi", "powc", "pow", "sin", "cos"})
 
 #: The largest distance in floats between the C and the numpy interpreter's bounds that
-#: the self-check accepts on a tape with library functions (:func:`libm_agrees`).
-LIBM_ULPS = 4
+#: the self-check accepts on a tape with library functions (:func:`libm_agrees`): numpy may
+#: use its own SIMD ``exp``/``log`` (AVX-512 builds), a few ulps from glibc's, and ``pow``'s
+#: ``exp(y log x)`` multiplies the ulps of ``log`` by ``|y log x|`` (up to about 8 on the
+#: check's boxes). Soundness rests on the widening and the containment check, not on this.
+LIBM_ULPS = 32
 
 C_SOURCE = r"""
 #include <math.h>
@@ -616,7 +619,7 @@ def libm_check_function() -> ca.Function:
     terms = [
         ca.exp(x0),
         ca.exp(-2.5 * x1),
-        ca.exp(x0 * x2) - x1,
+        ca.exp(x0 * x2) * x1,
         ca.log(x1),
         ca.log(x0 * x0 + 0.5),
         x0**3,

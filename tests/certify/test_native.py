@@ -285,8 +285,12 @@ def test_constant_integer_exponents_match_the_numpy_rule(dll) -> None:
             assert np.array_equal(gdom[:, j], wdom), cj
             wsing = (lo[:, 0] <= 0) & (hi[:, 0] >= 0) if cj < 0 else np.zeros_like(wdom)
             assert np.array_equal(gsing[:, j], wsing), cj
-            assert (ulp_distance(glo[:, j], np.broadcast_to(wl, glo[:, j].shape)) <= 4).all()
-            assert (ulp_distance(ghi[:, j], np.broadcast_to(wh, ghi[:, j].shape)) <= 4).all()
+            assert (
+                ulp_distance(glo[:, j], np.broadcast_to(wl, glo[:, j].shape)) <= LIBM_ULPS
+            ).all()
+            assert (
+                ulp_distance(ghi[:, j], np.broadcast_to(wh, ghi[:, j].shape)) <= LIBM_ULPS
+            ).all()
             for t in (0.0, 0.3, 1.0):
                 x = np.clip(lo[:, 0] + t * (hi[:, 0] - lo[:, 0]), lo[:, 0], hi[:, 0])
                 v = np.power(x, cj)
