@@ -106,10 +106,14 @@ def run_cli(args: list[str], tree: Path = ROOT) -> tuple[float, float, int]:
 
 
 def _certificate(path: Path, artifact: Path) -> list[str]:
-    """The lines of a ``--report`` certificate without the ones that state timings, the
-    artifact's path replaced by a placeholder."""
+    """The lines of a ``--report`` certificate without the ones that state timings or the
+    date of issue, the artifact's path replaced by a placeholder."""
     text = path.read_text().replace(str(artifact), "ARTIFACT")
-    return [ln for ln in text.splitlines() if not re.search(r"seconds|\d s\b", ln)]
+    return [
+        ln
+        for ln in text.splitlines()
+        if not re.search(r"seconds|\d s\b", ln) and not ln.startswith("Issued by")
+    ]
 
 
 def main(do_verify: bool, baseline: Path | None) -> None:
