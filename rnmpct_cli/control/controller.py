@@ -347,14 +347,21 @@ class TrackingMPC:
         z = self._z.copy()
         lx = self._lam_x.copy()
         lg = self._lam_g.copy()
-        if self.options.shift_warm_start:
-            zl = self.layout.z
-            shift_stages(z[zl["v"]], self.N, self._plan.u_s)
-            lx[zl["v"]] = 0.0
-            if self.layout.multiple:
-                shift_stages(z[zl["x_hat"]], self.N)
-            self.layout.shift_duals(lx, lg)
+        self._shift(z, lx, lg)
         return z, lx, lg
+
+    def _shift(self, z: np.ndarray, lx: np.ndarray, lg: np.ndarray) -> None:
+        """Shift a previous solution ``z`` and its duals ``lx``, ``lg`` one stage on, in place
+        (with ``options.shift_warm_start``; else leave them)."""
+        if not self.options.shift_warm_start:
+            return
+        assert self._plan is not None
+        zl = self.layout.z
+        shift_stages(z[zl["v"]], self.N, self._plan.u_s)
+        lx[zl["v"]] = 0.0
+        if self.layout.multiple:
+            shift_stages(z[zl["x_hat"]], self.N)
+        self.layout.shift_duals(lx, lg)
 
     def _cold_guess(self, x: np.ndarray) -> np.ndarray:
         """y_s: the current output projected on Y_t (pulled 2 % toward its centre); v_j = u_s;
@@ -433,13 +440,7 @@ class TrackingMPC:
         z[:] = self._z
         lx[:] = self._lam_x
         lg[:] = self._lam_g
-        if self.options.shift_warm_start:
-            zl = self.layout.z
-            shift_stages(z[zl["v"]], self.N, self._plan.u_s)
-            lx[zl["v"]] = 0.0
-            if self.layout.multiple:
-                shift_stages(z[zl["x_hat"]], self.N)
-            self.layout.shift_duals(lx, lg)
+        self._shift(z, lx, lg)
         a["x"][:] = x
         a["y_t"][:] = y_t
         return self._run(self._fun)
