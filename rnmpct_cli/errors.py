@@ -16,7 +16,13 @@ class SpecError(RnmpctError):
         self.field = field
         self.message = message
         self.source = source
-        super().__init__(f"{source}: {field}: {message}")
+        # one line on stderr, whatever the spec's keys hold: control characters escaped
+        super().__init__(_printable(f"{source}: {field}: {message}"))
+
+
+def _printable(text: str) -> str:
+    """``text`` with every non-printable character written as its escape (``\\n``, ``\\x00``)."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 class ArtifactError(RnmpctError):

@@ -24,7 +24,7 @@ from typing import Any
 
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from rnmpct_cli.errors import RnmpctError, SpecError
@@ -366,6 +366,7 @@ _CHEM_PATHS = [p for p in _paths(_CHEM) if p]
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(where=st.sampled_from(_CHEM_PATHS), value=_value)
+@example(where=("states", 0), value={"\n": None})  # a key with a newline: one line still
 def test_any_value_anywhere_is_refused_or_accepted(where: tuple, value: Any) -> None:
     tree = copy.deepcopy(_CHEM)
     _set(tree, where, value)
