@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import threading
 from dataclasses import dataclass
 
 import casadi as ca
@@ -146,6 +147,10 @@ class ImplicitSteadyState:
         # the kept enclosures: batches as computed, and box key -> (batch, row)
         self._batches: list[SteadyStateBoxes] = []
         self._index: dict[bytes, tuple[int, int]] = {}
+        # one enclosure at a time: the searches call it from several threads, and both the
+        # cache above and CasADi's symbolic steps (the Newton solve's Jacobian) are not
+        # thread-safe (two threads segfaulted in casadi.jacobian)
+        self._lock = threading.Lock()
         self._J = MeanValue(ca.densify(J), z)  # natural ∩ mean-value: converges as Z shrinks
         self._eqs = eqs
         self.scale = np.concatenate(
@@ -237,6 +242,13 @@ class ImplicitSteadyState:
         -------
         SteadyStateBoxes
         """
+        with self._lock:
+            return self._enclose_cached(ylo, yhi, centre)
+
+    def _enclose_cached(
+        self, ylo: FloatArray, yhi: FloatArray, centre: FloatArray | None
+    ) -> SteadyStateBoxes:
+        """:meth:`enclose` under the instance's lock."""
         ylo = np.atleast_2d(np.asarray(ylo, dtype=float))
         yhi = np.atleast_2d(np.asarray(yhi, dtype=float))
         if centre is not None:

@@ -102,6 +102,30 @@ def test_enclosures_hold_the_closed_form_and_shrink_with_the_box(
     assert 5.0 < widths[0] / widths[1] < 20.0
 
 
+def test_enclosures_from_several_threads_are_those_of_one(reference, implicit_four_tank) -> None:
+    """The searches call one shared instance from their threads: its cache and the Newton
+    solves behind it (CasADi's symbolic steps segfaulted in two threads) give each thread
+    the enclosures a serial call gives."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    rng = np.random.default_rng(7)
+    V = reference.setpoints.polytope.vertices
+    sets = [rng.uniform(V.min(0), V.max(0), (6, 2)) for _ in range(8)]
+    serial = ImplicitSteadyState(implicit_four_tank)
+    want = [serial.enclose(c - 1e-3, c + 1e-3) for c in sets]
+    shared = ImplicitSteadyState(implicit_four_tank)
+    with ThreadPoolExecutor(4) as pool:
+        got = list(pool.map(lambda c: shared.enclose(c - 1e-3, c + 1e-3), sets))
+    for g, w in zip(got, want, strict=True):
+        assert np.array_equal(g.zlo, w.zlo) and np.array_equal(g.zhi, w.zhi)
+        assert np.array_equal(g.ok, w.ok)
+    # and again from the cache, in the threads
+    with ThreadPoolExecutor(4) as pool:
+        again = list(pool.map(lambda c: shared.enclose(c - 1e-3, c + 1e-3), sets))
+    for g, w in zip(again, want, strict=True):
+        assert np.array_equal(g.zlo, w.zlo) and np.array_equal(g.zhi, w.zhi)
+
+
 def test_certificates_without_a_closed_form_match_those_with_one(
     reference, plant, implicit_four_tank
 ) -> None:
