@@ -6,6 +6,7 @@ leaves no temporary or lock file behind. 20 kills at seeded random points."""
 from __future__ import annotations
 
 import random
+import resource
 import shutil
 import signal
 import subprocess
@@ -53,13 +54,46 @@ def _fast_spec(where: Path) -> Path:
     return path
 
 
+def _children_cpu() -> float:
+    """CPU seconds of this process's waited-for children (and theirs)."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
 def _run(args: list[str], cwd: Path) -> float:
-    """Run to the end; returns the wall time (only to spread the kill points)."""
-    t0 = time.perf_counter()
+    """Run to the end; returns the CPU seconds the run used (work, not elapsed time: only
+    to spread the kill points, the same on a loaded machine)."""
+    c0 = _children_cpu()
     proc = subprocess.run([*_rnmpct(), *args], cwd=cwd, capture_output=True, text=True)
     assert proc.returncode in (0, 1), proc.stderr  # 1: a failed check, the file is written
     assert "Traceback" not in proc.stderr
-    return time.perf_counter() - t0
+    return _children_cpu() - c0
+
+
+def _cpu(proc: subprocess.Popen) -> float:
+    """CPU seconds used so far by ``proc`` and its running children (0 once it is gone)."""
+    try:
+        procs = [psutil.Process(proc.pid)]
+        procs += procs[0].children(recursive=True)
+    except psutil.NoSuchProcess:
+        return 0.0
+    total = 0.0
+    for p in procs:
+        try:
+            t = p.cpu_times()
+        except psutil.NoSuchProcess:
+            continue
+        total += t.user + t.system
+    return total
+
+
+def _wait_for_work(proc: subprocess.Popen, cpu: float) -> None:
+    """Return once ``proc`` (with its children) has used ``cpu`` CPU seconds, or has ended;
+    polls (a hang guard of 30 000 polls)."""
+    for _ in range(30_000):
+        if proc.poll() is not None or _cpu(proc) >= cpu:
+            return
+        time.sleep(0.005)
 
 
 def _leftovers(directory: Path) -> list[str]:
@@ -69,14 +103,15 @@ def _leftovers(directory: Path) -> list[str]:
 def _kill_at_random_points(
     args: list[str],
     cwd: Path,
-    duration: float,
+    work: float,
     rng: random.Random,
     check_output,
     wait_for_children: bool = False,
 ) -> dict[str, int]:
-    """KILLS runs of ``args``, each killed with SIGKILL after a random delay in
-    [0, duration] (the measured run time only spreads the kill points: no figure depends on
-    it); with ``wait_for_children`` the first run is killed once it has worker processes.
+    """KILLS runs of ``args``, each killed with SIGKILL once it has used a random amount of
+    CPU in [0, work] (``work``: the CPU seconds of a whole run; kill points counted in work,
+    not elapsed time, so a loaded machine kills at the same points); with
+    ``wait_for_children`` the first run is killed once it has worker processes.
     After each kill, the output is valid and no process of the run is alive."""
     figures = {"kills": 0, "orphans": 0, "corrupt": 0, "children_seen": 0}
     for _ in range(KILLS):
@@ -86,11 +121,7 @@ def _kill_at_random_points(
         if figures["kills"] == 0 and wait_for_children:
             _wait_for_children(proc)  # one kill lands while workers run: by event, not time
         else:
-            delay = rng.uniform(0.0, duration)
-            try:
-                proc.wait(timeout=delay)  # it may end by itself first: then nothing to kill
-            except subprocess.TimeoutExpired:
-                pass
+            _wait_for_work(proc, rng.uniform(0.0, work))  # it may end first: nothing to kill
         try:
             children = psutil.Process(proc.pid).children(recursive=True)
         except psutil.NoSuchProcess:
@@ -138,12 +169,12 @@ def test_kills_of_design_and_simulate_leave_valid_files_no_orphans_no_leftovers(
     rng = random.Random(SEED)
     spec = _fast_spec(tmp_path)
     art = tmp_path / "d.h5"
-    t_design = _run(["design", "all", str(spec), "-o", str(art)], tmp_path)
+    w_design = _run(["design", "all", str(spec), "-o", str(art)], tmp_path)
     load_design(art, spec)
     design = _kill_at_random_points(
         ["design", "all", str(spec), "-o", str(art)],
         tmp_path,
-        t_design,
+        w_design,
         rng,
         lambda: load_design(art, spec),
     )
@@ -154,10 +185,10 @@ def test_kills_of_design_and_simulate_leave_valid_files_no_orphans_no_leftovers(
     shutil.copy(ROOT / "artifacts" / "four_tank.h5", ref)
     res = tmp_path / "r.h5"
     sim = ["simulate", str(ref), "--w-random", "4", "--workers", "2", "--steps", "60"]
-    t_sim = _run([*sim, "-o", str(res)], tmp_path)
+    w_sim = _run([*sim, "-o", str(res)], tmp_path)
     read_results(res)
     simulate = _kill_at_random_points(
-        [*sim, "-o", str(res)], tmp_path, t_sim, rng, lambda: read_results(res), True
+        [*sim, "-o", str(res)], tmp_path, w_sim, rng, lambda: read_results(res), True
     )
     _run([*sim, "-o", str(res)], tmp_path)
     assert _leftovers(tmp_path) == []

@@ -8,7 +8,6 @@ import socket
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import pytest
@@ -102,25 +101,28 @@ def rnmpct(*args: str, wait: bool = True, **kw) -> subprocess.Popen | subprocess
     )
 
 
-def wait_for_sample(url: str, at_least: int, timeout: float = 60.0) -> int:
+def wait_for_sample(url: str, at_least: int, polls: int = 3000) -> int:
     """Poll the plant's ``sample`` node with an independent client until it reaches
-    ``at_least`` (returns it)."""
+    ``at_least`` (returns it); a hang guard of ``polls`` reads or connection attempts
+    (counted, not timed: a loaded machine only makes each poll later)."""
     from asyncua import Client
 
     async def main() -> int:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
+        left = polls
+        while left > 0:
+            left -= 1
             try:
                 async with Client(url, timeout=2) as c:
                     ns = await c.get_namespace_index("urn:rnmpct:plant")
                     node = c.get_node(f"ns={ns};s=sample")
-                    while time.monotonic() < end:
+                    while left > 0:
+                        left -= 1
                         k = int(await node.read_value())
                         if k >= at_least:
                             return k
                         await asyncio.sleep(0.02)
             except (TimeoutError, OSError):
                 await asyncio.sleep(0.1)
-        raise AssertionError(f"sample {at_least} not reached in {timeout} s")
+        raise AssertionError(f"sample {at_least} not reached in {polls} polls")
 
     return asyncio.run(main())
