@@ -87,7 +87,8 @@ CONSTRUCTIONS = {
     "lp": Construction(TubeGainMode.LP, InvarianceRetry.ZETA),
     "auto": Construction(TubeGainMode.AUTO, InvarianceRetry.ZETA),
     "horizon": Construction(TubeGainMode.PLAIN, InvarianceRetry.HORIZON),
-    "default": Construction(TubeGainMode.AUTO, InvarianceRetry.HORIZON),
+    "capacity": Construction(TubeGainMode.PLAIN, InvarianceRetry.CAPACITY),
+    "default": Construction(TubeGainMode.AUTO, InvarianceRetry.CAPACITY),
 }
 
 

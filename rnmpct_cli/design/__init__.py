@@ -32,6 +32,7 @@ from .gain import (
 )
 from .given import design_from_tables
 from .horizon import HorizonChoice, invariance_horizon
+from .invariance_gain import InvarianceGain, invariance_gain, linearised_capacity, room_gain_lmi
 from .level import (
     SUPPORT_MARGIN,
     TerminalChecker,
@@ -78,6 +79,7 @@ __all__ = [
     "Diagnosis",
     "GainDesign",
     "HorizonChoice",
+    "InvarianceGain",
     "LipschitzTables",
     "ScaleTrial",
     "SetpointDesign",
@@ -106,10 +108,12 @@ __all__ = [
     "finished_failure",
     "fit_polytope",
     "initial_spread",
+    "invariance_gain",
     "invariance_horizon",
     "invariance_root",
     "jacobian_blocks",
     "level_limit_from_margins",
+    "linearised_capacity",
     "lmi_residuals",
     "lmi_rows",
     "lqr_spectral_radius",
@@ -117,6 +121,7 @@ __all__ = [
     "perturbation_capacity",
     "plant_zetas",
     "require",
+    "room_gain_lmi",
     "scaled_spec",
     "setpoint_design",
     "solve_design_lmi",

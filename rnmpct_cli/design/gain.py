@@ -24,6 +24,7 @@ beyond the linearisation points; residuals are reported for the nominal ``Q``, `
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 
@@ -478,19 +479,8 @@ class _ScaledLMI:
         cons = [W >> 1e-9 * np.eye(n)]
         if self.K_fixed is not None:
             cons.append(Y == self.K_fixed @ W)
-        I2, I4 = mu * np.eye(2 * n), mu * np.eye(3 * n + m)
         for j in idx:
-            AW = self.A[j] @ W + self.B[j] @ Y
-            c = cp.bmat([[self.zeta_lmi * W, AW.T], [AW, W]])
-            d = cp.bmat(
-                [
-                    [W, AW.T, W @ Qh, Y.T @ Rh],
-                    [AW, W, np.zeros((n, n)), np.zeros((n, m))],
-                    [Qh @ W, np.zeros((n, n)), np.eye(n), np.zeros((n, m))],
-                    [Rh @ Y, np.zeros((m, n)), np.zeros((m, n)), np.eye(m)],
-                ]
-            )
-            cons += [c >> I2, d >> I4] if mu > 0 else [c >> 0, d >> 0]
+            cons += lmi_blocks(self.A[j], self.B[j], W, Y, self.zeta_lmi, Qh, Rh, mu)
         if self.T is None:
             fit = [W[i, i] <= 1.0 for i in range(n)]
         else:  # (T W Tᵀ)_ii = t_iᵀ W t_i
@@ -537,6 +527,64 @@ class _ScaledLMI:
                 DesignFailure.LMI_SOLVER_FAILURE,
             )
         return 0.5 * (W.value + W.value.T), Y.value, status
+
+
+def lmi_blocks(
+    A: np.ndarray,
+    B: np.ndarray,
+    W: Any,
+    Y: Any,
+    zeta: float,
+    Qh: np.ndarray,
+    Rh: np.ndarray,
+    mu: float = 0.0,
+) -> list[Any]:
+    """The contraction and decrease LMIs at one linearisation, as Schur blocks in ``(W, Y)``.
+
+    ``[[ζ W, (A W + B Y)ᵀ], [A W + B Y, W]] ⪰ μ I`` (``A_Kᵀ P A_K ⪯ ζ P``) and
+    ``[[W, (AW + BY)ᵀ, W Q½, Yᵀ R½], [AW + BY, W, 0, 0], [Q½ W, 0, I, 0], [R½ Y, 0, 0, I]]
+    ⪰ μ I`` (``A_Kᵀ P A_K − P ⪯ −Q − Kᵀ R K``), with ``W = P⁻¹``, ``Y = K W``.
+
+    Parameters
+    ----------
+    A : (n, n) array
+        ``f_x`` at the linearisation.
+    B : (n, m) array
+        ``f_u`` at the linearisation.
+    W : cvxpy expression (n, n)
+        ``P⁻¹``.
+    Y : cvxpy expression (m, n)
+        ``K W``.
+    zeta : float
+        The contraction factor the LMI imposes.
+    Qh : (n, n) array
+        ``Q½``.
+    Rh : (m, m) array
+        ``R½``.
+    mu : float
+        Margin on each block (0: none).
+
+    Returns
+    -------
+    list
+        The two cvxpy constraints.
+    """
+    import cvxpy as cp
+
+    n, m = B.shape
+    AW = A @ W + B @ Y
+    c = cp.bmat([[zeta * W, AW.T], [AW, W]])
+    d = cp.bmat(
+        [
+            [W, AW.T, W @ Qh, Y.T @ Rh],
+            [AW, W, np.zeros((n, n)), np.zeros((n, m))],
+            [Qh @ W, np.zeros((n, n)), np.eye(n), np.zeros((n, m))],
+            [Rh @ Y, np.zeros((m, n)), np.zeros((m, n)), np.eye(m)],
+        ]
+    )
+    if mu > 0:
+        return [c >> mu * np.eye(2 * n), d >> mu * np.eye(3 * n + m)]
+    return [c >> 0, d >> 0]
 
 
 def _spread_points(A: np.ndarray, B: np.ndarray, k: int) -> np.ndarray:
@@ -747,6 +795,7 @@ def design_gain(
     P_fixed: np.ndarray | None = None,
     slack: float = 0.1,
     tube: bool = False,
+    given: str = "spec",
 ) -> GainDesign:
     """K, P from the LMIs (Algorithm ``alg:terminal_ingredients``) or the spec's fixed ones.
 
@@ -777,6 +826,9 @@ def design_gain(
         The LMI slack ``s``.
     tube : bool
         Choose K for the tube (see above).
+    given : str
+        ``source`` of a given ``K_fixed``, ``P_fixed`` (``"spec"``, or ``"invariance"`` for
+        the pair of :func:`~.invariance_gain.invariance_gain`).
 
     Returns
     -------
@@ -799,7 +851,7 @@ def design_gain(
         )
     ins_c, Ac, Bc = steady_linearisations(plant, ys_check)
     if K_fixed is not None and P_fixed is not None:
-        K, P, gam, status, source, solver = K_fixed, P_fixed, float("nan"), "fixed", "spec", "none"
+        K, P, gam, status, source, solver = K_fixed, P_fixed, float("nan"), "fixed", given, "none"
     else:
         K, P, gam, status = solve_design_lmi(spec, A, B, zeta, slack)
         source, solver = "lmi", "cvxpy+CLARABEL"

@@ -32,6 +32,7 @@ from ..sets.polytope import region_grid
 from .explain import explain_empty_tubes
 from .gain import design_gain, plant_zetas
 from .horizon import invariance_horizon
+from .invariance_gain import InvarianceGain, invariance_gain
 from .level import terminal_level
 from .lipschitz import compute_lipschitz
 from .setpoints import Report, setpoint_design, steady_margins
@@ -73,7 +74,11 @@ def _quiet(_: str) -> None:
 
 
 def step_gain(
-    design: Design, plant: Plant, zeta: float | None = None, tube: bool | None = None
+    design: Design,
+    plant: Plant,
+    zeta: float | None = None,
+    tube: bool | None = None,
+    given: InvarianceGain | None = None,
 ) -> Design:
     """Step 1: K, P from the LMIs of Algorithm ``alg:terminal_ingredients`` (or the spec's).
 
@@ -92,6 +97,9 @@ def step_gain(
     tube : bool or None
         Re-choose K for the tube (:func:`~.tube_gain.tube_gain`) and P for it; None: when
         ``design.terminal.tube_gain`` is ``lp``.
+    given : InvarianceGain or None
+        K and P chosen for the invariance (:func:`~.invariance_gain.invariance_gain`):
+        used as they are (``source`` ``"invariance"``), at their ζ, instead of the LMIs.
 
     Returns
     -------
@@ -105,15 +113,17 @@ def step_gain(
     z = zeta if zeta is not None else (spec_zetas(spec, plant)[0])[0]
     if tube is None:
         tube = t.tube_gain is TubeGainMode.LP
+    K, P = (t.K, t.P) if given is None else (given.K, given.P)
     gain = design_gain(
         plant,
         ys_lmi,
         region_grid(sp.region_min, sp.region_max, t.check_grid),
-        z,
-        t.K,
-        t.P,
+        z if given is None else given.zeta,
+        K,
+        P,
         slack=t.lmi_slack,
-        tube=tube,
+        tube=tube and given is None,
+        given="spec" if given is None else "invariance",
     )
     return replace(design, gain=gain, lipschitz=None, tubes=None, setpoints=None, level=None)
 
@@ -287,7 +297,9 @@ class Attempt:
 
     ``zetas``: the contraction factors to try in turn, ``zeta_index`` the current one,
     ``horizon`` N_p, ``region`` the candidate setpoint region ``(lo (p,), hi (p,))``,
-    ``tube`` whether K is chosen for the tube (:func:`~.tube_gain.tube_gain`).
+    ``tube`` whether K is chosen for the tube (:func:`~.tube_gain.tube_gain`), ``given``
+    K and P chosen for the invariance (:func:`~.invariance_gain.invariance_gain`; None: the
+    LMIs of the try's ζ).
     """
 
     zetas: tuple[float, ...]
@@ -295,6 +307,7 @@ class Attempt:
     horizon: int
     region: tuple[np.ndarray, np.ndarray]
     tube: bool = False
+    given: InvarianceGain | None = None
 
     @property
     def zeta(self) -> float:
@@ -332,9 +345,13 @@ def next_attempt(
     max_horizon: int,
     can_retune: bool = True,
     horizon: int | None = None,
+    given: InvarianceGain | None = None,
 ) -> Attempt:
     """The retry policy of :func:`design_all`: the next try after a failure, by its reason.
 
+    * Assumption 7.5 failed (``INVARIANCE``) and K, P chosen for the invariance are given
+      (``design.invariance_retry: capacity``, :func:`~.invariance_gain.invariance_gain`):
+      that pair at the horizon its score assumed, with the same region.
     * Assumption 7.5 failed (``INVARIANCE``) and a horizon other than the try's is given
       (``design.invariance_retry: horizon``, :func:`~.horizon.invariance_horizon`): that
       horizon, with the same ζ and region.
@@ -368,13 +385,20 @@ def next_attempt(
         (no switch to the tube gain then).
     horizon : int or None
         The horizon diagnosed after an ``INVARIANCE`` failure (None: not diagnosed).
+    given : InvarianceGain or None
+        K and P chosen after an ``INVARIANCE`` failure (None: not chosen).
 
     Returns
     -------
     Attempt
+        The horizon retry after ``INVARIANCE`` keeps a given pair; every other retry solves
+        the LMIs again.
     """
+    if reason is DesignFailure.INVARIANCE and given is not None:
+        return replace(att, given=given, horizon=given.horizon)
     if reason is DesignFailure.INVARIANCE and horizon is not None and horizon != att.horizon:
         return replace(att, horizon=horizon)
+    att = replace(att, given=None)
     tube_bound = reason in _TUBE_BOUND
     if tube_bound and not att.tube and can_retune:
         return replace(att, tube=True)
@@ -398,8 +422,14 @@ def _run_steps(
     design: Design, plant: Plant, att: Attempt, report: Report, executor: Executor | None
 ) -> Design:
     """The five steps of one try, each reported."""
-    d = step_gain(design, plant, att.zeta, tube=att.tube)
-    if att.tube and d.gain.source == "tube":
+    d = step_gain(design, plant, att.zeta, tube=att.tube, given=att.given)
+    if att.given is not None:
+        report(
+            f"  gain: chosen for the invariance at zeta = {att.given.zeta:.4g} (linearised "
+            f"capacity {att.given.score:.3g} x w_bar at N_p = {att.given.horizon}, "
+            f"{att.given.base_score:.3g} with the volume LMI's)"
+        )
+    elif att.tube and d.gain.source == "tube":
         report(
             f"  gain: chosen for the tube, P from the LMI ({d.gain.status}) at "
             f"zeta = {d.gain.zeta:.4g} over {d.gain.n_vertices} linearisations"
@@ -430,6 +460,23 @@ def _zeta_after_lmi_failure(spec: PlantSpec, plant: Plant, report: Report) -> fl
         f"  diagnosis: the LMIs are feasible for zeta >= {zmin:.3f}; next try with zeta = {nxt:.3f}"
     )
     return nxt
+
+
+def _gain_after_invariance(
+    design: Design, plant: Plant, zetas: tuple[float, ...], report: Report
+) -> InvarianceGain | None:
+    """After ``INVARIANCE``: K, P of :func:`~.invariance_gain.invariance_gain` (reported), or
+    None when it finds none better than the try's."""
+    got = invariance_gain(design, plant, zetas)
+    if got is None:
+        report("  diagnosis: Ass. 7.5 fails; no K, P chosen for the invariance scores better")
+        return None
+    report(
+        f"  diagnosis: Ass. 7.5 fails; K, P chosen for the invariance at zeta = {got.zeta:.4g} "
+        f"hold the linearised condition up to {got.score:.3g} x w_bar at N_p = {got.horizon} "
+        f"(the try's: {got.base_score:.3g} x)"
+    )
+    return got
 
 
 def _horizon_after_invariance(
@@ -465,8 +512,10 @@ def design_all(
     failed checks) is followed by the one :func:`next_attempt` gives for its reason; after an
     LMI proven infeasible (``LMI_INFEASIBLE``) the diagnosed smallest feasible ζ (+ 0.02) is
     tried next, after a numerical failure of the LMI the next ζ of the list; after a try on
-    which Assumption 7.5 failed (``INVARIANCE``), with ``design.invariance_retry: horizon``,
-    the horizon of :func:`~.horizon.invariance_horizon` for that try's K, P and tables.
+    which Assumption 7.5 failed (``INVARIANCE``), with ``design.invariance_retry: capacity``
+    first K and P chosen for the invariance (:func:`~.invariance_gain.invariance_gain`,
+    once per call, when it scores the try's w̄ or more), then, and with ``horizon``, the
+    horizon of :func:`~.horizon.invariance_horizon` for that try's K, P and tables.
     Failures of the plant's model (``DISCRETISATION``, ``LIPSCHITZ_UNBOUNDED``) end the
     iteration at once.
 
@@ -522,16 +571,21 @@ def design_all(
     )
     retune = t.K is None and t.tube_gain is TubeGainMode.AUTO
     log: list[str] = []
+    chosen = False  # K, P chosen for the invariance (design.invariance_retry: capacity)
     last_error: DesignError | None = None
     best: Design | None = None
     for attempt in range(1, tries + 1):
         cur = _with_region(spec, att.region)
         what = (
-            f"try {attempt}/{tries}: zeta={att.zeta:g}, N_p={att.horizon}, "
-            f"region={_fmt_region(att.region)}" + (", K for the tube" if att.tube else "")
+            f"try {attempt}/{tries}: zeta={att.zeta if att.given is None else att.given.zeta:g}, "
+            f"N_p={att.horizon}, "
+            f"region={_fmt_region(att.region)}"
+            + (", K for the tube" if att.tube and att.given is None else "")
+            + (", K and P for the invariance" if att.given is not None else "")
         )
         report(what)
         horizon: int | None = None
+        given: InvarianceGain | None = None
         try:
             d = _run_steps(Design(cur, horizon=att.horizon), plant, att, report, executor)
             failed = [] if check is None else check(d, plant)
@@ -547,11 +601,13 @@ def design_all(
             )
             if on_failure is not None:
                 on_failure(last_error.reason)
-            if (
-                last_error.reason is DesignFailure.INVARIANCE
-                and opts.invariance_retry is InvarianceRetry.HORIZON
-            ):
-                horizon = _horizon_after_invariance(d, plant, opts.max_horizon, report)
+            if last_error.reason is DesignFailure.INVARIANCE:
+                retry = opts.invariance_retry
+                if retry is InvarianceRetry.CAPACITY and not chosen and t.K is None:
+                    chosen = True  # once: its score does not depend on the try's ζ
+                    given = _gain_after_invariance(d, plant, att.zetas, report)
+                if given is None and retry is not InvarianceRetry.ZETA:
+                    horizon = _horizon_after_invariance(d, plant, opts.max_horizon, report)
         except DesignError as exc:
             log.append(what + f": {exc}")
             report(f"  {exc}")
@@ -574,6 +630,7 @@ def design_all(
             opts.max_horizon,
             retune,
             horizon,
+            given,
         )
     if best is not None:
         return best, log

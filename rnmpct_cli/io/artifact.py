@@ -119,6 +119,8 @@ def _write_terminal(g: h5py.Group, design: Design) -> None:
     g.attrs["method"] = {
         "lmi": "LMI (contraction + decrease), cvxpy",
         "tube": "K: LP for the tube growth over box Jacobians; P: LMI for that K, cvxpy",
+        "invariance": "K, P: LMI (contraction + decrease) minimising the inflation of Omega "
+        "against the room of one steady state, zeta by the linearised capacity, cvxpy",
     }.get(gain.source, "fixed")
     if design.level is not None:
         lv = design.level

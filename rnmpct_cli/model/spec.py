@@ -160,11 +160,16 @@ class InvarianceRetry(Enum):
     ``HORIZON``: first the horizon N_p at which the linearised invariance condition leaves
     the most admissible setpoints (:func:`~rnmpct_cli.design.horizon.invariance_horizon`:
     N_p sets both the inflation ``c`` of Ω through F(N_p−1) and the room through R(N_p−1),
-    R(N_p)), then the next ζ.
+    R(N_p)), then the next ζ; ``CAPACITY``: first, once, K and P chosen for the invariance
+    instead of the terminal set's volume
+    (:func:`~rnmpct_cli.design.invariance_gain.invariance_gain`: the same LMIs, the
+    smallest inflation of Ω against the room of the steady state with the most room, ζ by
+    the linearised capacity at N_p = 1), then as ``HORIZON``.
     """
 
     ZETA = "zeta"
     HORIZON = "horizon"
+    CAPACITY = "capacity"
 
 
 class SlackRule(Enum):
@@ -250,7 +255,7 @@ class DesignOptions:
     setpoints: SetpointOptions
     max_tries: int = 6
     max_horizon: int = 12
-    invariance_retry: InvarianceRetry = InvarianceRetry.HORIZON
+    invariance_retry: InvarianceRetry = InvarianceRetry.CAPACITY
 
 
 @dataclass(frozen=True, eq=False)
@@ -674,11 +679,13 @@ SPEC_FIELDS: tuple[SpecField, ...] = (
     ),
     SpecField(
         "design.invariance_retry",
-        "'zeta' or 'horizon'",
+        "'zeta', 'horizon' or 'capacity'",
         "The next try after Ass. 7.5 (f(Omega) in X_f) failed at every level: 'zeta' the "
         "next zeta of the list, 'horizon' first the N_p whose linearised invariance condition "
         "leaves the most admissible setpoints (N_p sets the inflation of Omega and the room), "
-        "then the next zeta.",
+        "then the next zeta; 'capacity' first, once, K and P chosen for the invariance (the "
+        "same LMIs, the smallest inflation of Omega against the room, zeta by the linearised "
+        "capacity at N_p = 1), then as 'horizon'.",
         default=_default(DesignOptions.invariance_retry),
     ),
     SpecField("scenario", "mapping", "The default closed-loop scenario.", default="none"),

@@ -152,7 +152,7 @@ def test_only_a_proven_infeasible_lmi_is_bisected(cheap_spec, monkeypatch, reaso
     spec = replace(cheap_spec, design=replace(cheap_spec.design, max_tries=2))
     tried, bisected = [], []
 
-    def failing_gain(design, plant, zeta=None, tube=False):
+    def failing_gain(design, plant, zeta=None, tube=False, given=None):
         tried.append(zeta)
         raise DesignError("terminal LMI: test", reason)
 
@@ -361,7 +361,7 @@ def test_without_zeta_in_the_spec_the_tries_take_the_plants_candidates(cheap_spe
     expected = zeta_candidates(lqr_spectral_radius(A, B, spec.Q, spec.R))
     tried: list[float] = []
 
-    def failing_gain(design, plant, zeta=None, tube=False):
+    def failing_gain(design, plant, zeta=None, tube=False, given=None):
         tried.append(zeta)
         raise DesignError("terminal LMI: test", DesignFailure.LMI_INACCURATE)
 

@@ -163,10 +163,11 @@ def test_invariance_retry_is_read_and_checked(tmp_path: Path) -> None:
     data = _base()
     path = tmp_path / "t.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
-    assert load_spec(path).design.invariance_retry is InvarianceRetry.HORIZON
-    data["design"]["invariance_retry"] = "zeta"
-    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
-    assert load_spec(path).design.invariance_retry is InvarianceRetry.ZETA
+    assert load_spec(path).design.invariance_retry is InvarianceRetry.CAPACITY
+    for value, member in (("zeta", InvarianceRetry.ZETA), ("horizon", InvarianceRetry.HORIZON)):
+        data["design"]["invariance_retry"] = value
+        path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+        assert load_spec(path).design.invariance_retry is member
     data["design"]["invariance_retry"] = "shorter"
     path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
     with pytest.raises(SpecError, match=r"design\.invariance_retry"):

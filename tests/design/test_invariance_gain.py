@@ -1,0 +1,189 @@
+"""K and P chosen for the invariance (``design.invariance_retry: capacity``).
+
+Checked against independent computations: the LMIs by their eigenvalues, the inflation by
+every vertex of the box, the optimum against the volume LMI's P scaled into the same room,
+the linearised capacity by the hand count of :mod:`antenna_by_hand` (the antenna's nominal
+model is linear), and the design iteration against the horizon retry alone."""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from antenna_by_hand import holding_by_hand
+from conftest import CONFIGS
+
+from rnmpct_cli.design.capacity import scaled_spec
+from rnmpct_cli.design.gain import solve_gain_lmi
+from rnmpct_cli.design.invariance_gain import (
+    MAX_VERTICES,
+    InvarianceGain,
+    box_vertices,
+    invariance_gain,
+    room_gain_lmi,
+)
+from rnmpct_cli.design.pipeline import (
+    Attempt,
+    design_all,
+    next_attempt,
+    step_gain,
+    step_lipschitz,
+    step_setpoints,
+    step_tubes,
+)
+from rnmpct_cli.design.types import Design
+from rnmpct_cli.errors import DesignFailure
+from rnmpct_cli.model.plant import build_plant
+from rnmpct_cli.model.spec import InvarianceRetry, PlantSpec, load_spec
+from rnmpct_cli.verify import failed_checks
+
+SCALE = 0.095  # of the source's w_bar: N_p = 5 fails Ass. 7.5, and the horizon retry in 2 tries
+ZETAS = (0.8, 0.85, 0.9, 0.75, 0.7)  # fixed: the premise was measured with these
+
+
+def _antenna(retry: InvarianceRetry, scale: float = SCALE) -> PlantSpec:
+    spec = scaled_spec(load_spec(CONFIGS / "corpus" / "kothare_antenna.yaml"), scale)
+    terminal = replace(spec.design.terminal, zeta=ZETAS)
+    return replace(spec, design=replace(spec.design, invariance_retry=retry, terminal=terminal))
+
+
+@pytest.fixture(scope="module")
+def failed_try():
+    spec = _antenna(InvarianceRetry.CAPACITY)
+    plant = build_plant(spec)
+    d = step_gain(Design(spec, horizon=spec.horizon), plant)
+    d = step_lipschitz(d, plant)
+    d = step_setpoints(step_tubes(d), plant)
+    return d, plant
+
+
+def _lmis_hold(A, B, K, P, Q, R, zeta, tol=1e-7) -> bool:
+    """The contraction and decrease LMIs at every (A_j, B_j), by eigenvalues."""
+    scale = np.linalg.eigvalsh(P).max()
+    for Aj, Bj in zip(A, B, strict=True):
+        AK = Aj + Bj @ K
+        M = AK.T @ P @ AK
+        if np.linalg.eigvalsh(M - zeta * P).max() > tol * scale:
+            return False
+        if np.linalg.eigvalsh(M - P + Q + K.T @ R @ K).max() > tol * scale:
+            return False
+    return True
+
+
+def _max_over_vertices(P: np.ndarray, F: np.ndarray) -> float:
+    E = np.array([np.array(s) * F for s in itertools.product((-1.0, 1.0), repeat=F.size)])
+    return float(np.einsum("ij,jk,ik->i", E, P, E).max())
+
+
+def _two_plants() -> list[tuple[np.ndarray, np.ndarray]]:
+    """Linearisations of a small uncertain plant (two vertices)."""
+    A = np.array([[[1.0, 0.1], [0.0, 0.95]], [[1.0, 0.12], [0.02, 0.9]]])
+    B = np.array([[[0.0], [0.1]], [[0.005], [0.12]]])
+    return A, B
+
+
+def test_box_vertices_are_the_distinct_corners() -> None:
+    F = np.array([0.5, 0.0, 2.0])
+    E = box_vertices(F)
+    corners = {tuple(np.array(s) * F) for s in itertools.product((-1.0, 1.0), repeat=3)}
+    assert len(E) == 4 == len(corners)
+    assert {tuple(e) for e in E} == corners
+
+
+def test_the_room_lmi_meets_the_lmis_fits_the_room_and_beats_the_volume_lmi() -> None:
+    A, B = _two_plants()
+    Q, R = np.diag([1.0, 0.5]), np.array([[0.1]])
+    zeta = 0.9
+    room_x, room_u = np.array([0.4, 0.3]), np.array([0.5])
+    F = np.array([0.01, 0.03])
+    K, P, t, status = room_gain_lmi(A, B, Q, R, zeta, zeta, room_x, room_u, F)
+    assert status == "optimal"
+    assert _lmis_hold(A, B, K, P, Q, R, zeta)
+    Pi = np.linalg.inv(P)
+    assert np.all(np.sqrt(np.diag(Pi)) <= room_x * (1 + 1e-6))
+    assert np.sqrt(K @ Pi @ K.T)[0, 0] <= room_u[0] * (1 + 1e-6)
+    assert _max_over_vertices(P, F) == pytest.approx(t, rel=1e-5)
+    # the volume LMI's (K, P) fitted into the same room is feasible for the room LMI
+    # (P scaled up keeps the decrease), so its inflation is no smaller
+    Kv, Pv, _, _ = solve_gain_lmi(A, B, Q, R, zeta, room_x, room_u)
+    Pvi = np.linalg.inv(Pv)
+    grow = max(
+        float(np.max(np.diag(Pvi) / room_x**2)), float((Kv @ Pvi @ Kv.T)[0, 0] / room_u[0] ** 2)
+    )
+    Pv_fit = Pv * max(grow, 1.0)
+    assert _lmis_hold(A, B, Kv, Pv_fit, Q, R, zeta)
+    assert t <= _max_over_vertices(Pv_fit, F) * (1 + 1e-6)
+
+
+def test_beyond_the_vertex_limit_the_bound_still_covers_every_vertex() -> None:
+    """n = 7 with every half-width nonzero: 128 vertices > MAX_VERTICES, so the S-procedure
+    bounds the inflation; every vertex must lie inside it."""
+    n = 7
+    rng = np.random.default_rng(3)
+    A = np.stack([0.8 * np.eye(n) + 0.05 * rng.standard_normal((n, n)) for _ in range(2)])
+    B = np.stack([rng.standard_normal((n, 1)) * 0.1 for _ in range(2)])
+    F = 0.01 * (1 + rng.random(n))
+    assert 2**n > MAX_VERTICES
+    K, P, t, _ = room_gain_lmi(A, B, np.eye(n), np.eye(1), 0.9, 0.9, np.ones(n), np.ones(1), F)
+    assert _lmis_hold(A, B, K, P, np.eye(n), np.eye(1), 0.9)
+    assert _max_over_vertices(P, F) <= t * (1 + 1e-6)
+
+
+def test_the_chosen_pair_scores_by_hand_and_beats_the_tries(failed_try) -> None:
+    d, plant = failed_try
+    got = invariance_gain(d, plant)
+    assert isinstance(got, InvarianceGain)
+    assert got.horizon == 1 and got.score >= 1.0 and got.score > got.base_score
+    assert got.score == max(got.scores) and got.zeta in got.zetas
+    # the LMIs of the design (slack 0.1 on Q, R; the spec's slack rule on zeta) hold
+    t = d.spec.design.terminal
+    A = np.array([[1.0, 0.1], [0.0, 1 - 0.1 * 5.05]])[None]
+    B = np.array([[0.0], [0.1 * 0.787]])[None]
+    zl = got.zeta * (1 - t.contraction_rule.contraction_slack(got.zeta, t.lmi_slack))
+    assert _lmis_hold(A, B, got.K, got.P, 1.1 * d.spec.Q, 1.1 * d.spec.R, zl)
+    # the score by hand: some grid output holds just below it, none just above
+    chosen = replace(d, gain=replace(d.gain, K=got.K, P=got.P))
+    for s, holds in ((0.999 * got.score, True), (1.01 * got.score, False)):
+        trial = replace(chosen, spec=replace(d.spec, w_bar=s * d.spec.w_bar))
+        count, _ = holding_by_hand(trial, 1)
+        assert (count > 0) is holds, s
+    # and the try's own pair holds only below 1 (it failed)
+    count, _ = holding_by_hand(d, 1)
+    assert got.base_score < 1.0 or count > 0
+
+
+def test_the_iteration_designs_with_the_chosen_pair_where_the_horizon_alone_does_not() -> None:
+    seen: dict[InvarianceRetry, list[DesignFailure]] = {r: [] for r in InvarianceRetry}
+    d, log = design_all(
+        _antenna(InvarianceRetry.CAPACITY),
+        max_tries=2,
+        check=failed_checks,
+        on_failure=seen[InvarianceRetry.CAPACITY].append,
+    )
+    assert seen[InvarianceRetry.CAPACITY] == [DesignFailure.INVARIANCE]
+    assert log[-1].endswith("all checks pass"), log
+    assert d.gain.source == "invariance" and d.N == 1
+    assert failed_checks(d, build_plant(d.spec)) == []
+    _, log2 = design_all(
+        _antenna(InvarianceRetry.HORIZON),
+        max_tries=2,
+        check=failed_checks,
+        on_failure=seen[InvarianceRetry.HORIZON].append,
+    )
+    assert seen[InvarianceRetry.HORIZON] == [DesignFailure.INVARIANCE] * 2, log2
+
+
+def test_next_attempt_takes_the_pair_and_drops_it_on_other_failures() -> None:
+    region = (np.zeros(1), np.ones(1))
+    att = Attempt((0.8, 0.9), 0, 5, region)
+    pair = InvarianceGain(np.zeros((1, 2)), np.eye(2), 0.5, 1, 2.0, 0.5, (0.5,), (2.0,))
+    nxt = next_attempt(att, DesignFailure.INVARIANCE, 1, 0.9, 12, True, horizon=3, given=pair)
+    assert nxt.given is pair and nxt.horizon == 1 and nxt.zeta_index == 0
+    # a horizon retry after the pair failed again keeps it
+    again = next_attempt(nxt, DesignFailure.INVARIANCE, 2, 0.9, 12, True, horizon=2)
+    assert again.given is pair and again.horizon == 2
+    # any other retry solves the LMIs again
+    for reason in (DesignFailure.LMI_INACCURATE, DesignFailure.NO_TERMINAL_ROOM):
+        assert next_attempt(nxt, reason, 2, 0.9, 12, True).given is None
