@@ -5,47 +5,26 @@ not (``zeta``), at a perturbation scale where the spec's horizon fails Ass. 7.5.
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import pytest
-from antenna_by_hand import holding_by_hand
-from conftest import CONFIGS
+from antenna_case import antenna_spec, first_try, holding_by_hand
 
-from rnmpct_cli.design.capacity import scaled_spec
 from rnmpct_cli.design.horizon import invariance_horizon
-from rnmpct_cli.design.pipeline import (
-    design_all,
-    step_gain,
-    step_lipschitz,
-    step_setpoints,
-    step_tubes,
-)
-from rnmpct_cli.design.types import Design
+from rnmpct_cli.design.pipeline import design_all
 from rnmpct_cli.errors import DesignFailure
 from rnmpct_cli.model.plant import build_plant
-from rnmpct_cli.model.spec import InvarianceRetry, PlantSpec, load_spec
+from rnmpct_cli.model.spec import InvarianceRetry, PlantSpec
 from rnmpct_cli.verify import failed_checks
 
 SCALE = 0.0683  # of the source's w_bar: N_p = 5 fails Ass. 7.5 (docs/corpus.md)
-#: the contraction factors fixed (the spec gives none, so the plant's would be tried): the
-#: measured premise above is that of these
-ZETAS = (0.8, 0.85, 0.9, 0.75, 0.7)
 
 
 def _antenna(retry: InvarianceRetry) -> PlantSpec:
-    spec = scaled_spec(load_spec(CONFIGS / "corpus" / "kothare_antenna.yaml"), SCALE)
-    terminal = replace(spec.design.terminal, zeta=ZETAS)
-    return replace(spec, design=replace(spec.design, invariance_retry=retry, terminal=terminal))
+    return antenna_spec(retry, SCALE)
 
 
 @pytest.fixture(scope="module")
 def failed_try():
-    spec = _antenna(InvarianceRetry.HORIZON)
-    plant = build_plant(spec)
-    d = step_gain(Design(spec, horizon=spec.horizon), plant)
-    d = step_lipschitz(d, plant)
-    d = step_setpoints(step_tubes(d), plant)
-    return d, plant
+    return first_try(_antenna(InvarianceRetry.HORIZON))
 
 
 def test_the_scores_are_those_computed_by_hand(failed_try) -> None:

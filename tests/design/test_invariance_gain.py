@@ -12,10 +12,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from antenna_by_hand import holding_by_hand
-from conftest import CONFIGS
+from antenna_case import antenna_spec, first_try, holding_by_hand
 
-from rnmpct_cli.design.capacity import scaled_spec
 from rnmpct_cli.design.gain import solve_gain_lmi
 from rnmpct_cli.design.invariance_gain import (
     MAX_VERTICES,
@@ -28,35 +26,22 @@ from rnmpct_cli.design.pipeline import (
     Attempt,
     design_all,
     next_attempt,
-    step_gain,
-    step_lipschitz,
-    step_setpoints,
-    step_tubes,
 )
-from rnmpct_cli.design.types import Design
 from rnmpct_cli.errors import DesignFailure
 from rnmpct_cli.model.plant import build_plant
-from rnmpct_cli.model.spec import InvarianceRetry, PlantSpec, load_spec
+from rnmpct_cli.model.spec import InvarianceRetry, PlantSpec
 from rnmpct_cli.verify import failed_checks
 
 SCALE = 0.095  # of the source's w_bar: N_p = 5 fails Ass. 7.5, and the horizon retry in 2 tries
-ZETAS = (0.8, 0.85, 0.9, 0.75, 0.7)  # fixed: the premise was measured with these
 
 
 def _antenna(retry: InvarianceRetry, scale: float = SCALE) -> PlantSpec:
-    spec = scaled_spec(load_spec(CONFIGS / "corpus" / "kothare_antenna.yaml"), scale)
-    terminal = replace(spec.design.terminal, zeta=ZETAS)
-    return replace(spec, design=replace(spec.design, invariance_retry=retry, terminal=terminal))
+    return antenna_spec(retry, scale)
 
 
 @pytest.fixture(scope="module")
 def failed_try():
-    spec = _antenna(InvarianceRetry.CAPACITY)
-    plant = build_plant(spec)
-    d = step_gain(Design(spec, horizon=spec.horizon), plant)
-    d = step_lipschitz(d, plant)
-    d = step_setpoints(step_tubes(d), plant)
-    return d, plant
+    return first_try(_antenna(InvarianceRetry.CAPACITY))
 
 
 def _lmis_hold(A, B, K, P, Q, R, zeta, tol=1e-7) -> bool:

@@ -1,13 +1,39 @@
-"""The linearised Ass. 7.5 on the antenna of the corpus, by hand (its nominal model is linear:
+"""The antenna of the corpus as a test case: its spec at a perturbation scale, a first try on
+which Ass. 7.5 fails, and the linearised Ass. 7.5 by hand (its nominal model is linear:
 x_s = (y, 0), u_s = 0, the same A + B K at every steady state)."""
 
 from __future__ import annotations
 
 import itertools
+from dataclasses import replace
 
 import numpy as np
+from conftest import CONFIGS
 
+from rnmpct_cli.design.capacity import scaled_spec
+from rnmpct_cli.design.pipeline import step_gain, step_lipschitz, step_setpoints, step_tubes
 from rnmpct_cli.design.types import Design
+from rnmpct_cli.model.plant import Plant, build_plant
+from rnmpct_cli.model.spec import InvarianceRetry, PlantSpec, load_spec
+
+#: the contraction factors fixed (the spec gives none, so the plant's would be tried): the
+#: measured premises of the tests are those of these
+ZETAS = (0.8, 0.85, 0.9, 0.75, 0.7)
+
+
+def antenna_spec(retry: InvarianceRetry, scale: float) -> PlantSpec:
+    """The antenna at ``scale`` of its source's w̄, with :data:`ZETAS` and ``retry``."""
+    spec = scaled_spec(load_spec(CONFIGS / "corpus" / "kothare_antenna.yaml"), scale)
+    terminal = replace(spec.design.terminal, zeta=ZETAS)
+    return replace(spec, design=replace(spec.design, invariance_retry=retry, terminal=terminal))
+
+
+def first_try(spec: PlantSpec) -> tuple[Design, Plant]:
+    """The steps of a first try up to Y_t (gain, tables, tubes, setpoints) at the spec's N_p."""
+    plant = build_plant(spec)
+    d = step_gain(Design(spec, horizon=spec.horizon), plant)
+    d = step_lipschitz(d, plant)
+    return step_setpoints(step_tubes(d), plant), plant
 
 
 def holding_by_hand(d: Design, N: int) -> tuple[int, float]:
