@@ -398,9 +398,9 @@ def test_export_refuses_a_tampered_results_file_and_flags_an_unfinished_log(
     )  # fmt: skip
     good = write_results(tmp_path / "r.h5", Results.from_spec([run_], spec), "00", "test")
     with h5py.File(good, "a") as h:
-        h["runs/000/x"][2, 1] = 0.25
+        h["runs/x"][0, 2, 1] = 0.25
     res = run("export", good, "-o", "r.csv", cwd=tmp_path)
-    assert_user_error(res, "r.h5", "content digest mismatch", "/runs/000/x changed")
+    assert_user_error(res, "r.h5", "content digest mismatch", "/runs/x changed")
     assert _listing(tmp_path) == ["r.h5"]
     log = RunWriter(tmp_path / "log.h5", Results.from_spec((), spec), "00", "test")
     for k in range(T):

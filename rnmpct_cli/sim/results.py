@@ -1,16 +1,18 @@
 """Recorded closed-loop runs: the result types, their summary and the results file (HDF5).
 
 The file's schema is described in ``docs/results.md`` (schema version :data:`SCHEMA_VERSION`).
-:func:`write_results` writes a whole file at once; :class:`RunWriter` appends one sample
-at a time to a run of the same layout (the sample log of ``rnmpct run``); both write the
-root attributes and the per-run group layout through the same two functions. A finished
-file carries a content digest (:mod:`rnmpct_cli.io.digest`) that :func:`read_results`
-checks.
+:func:`write_results` writes a whole file at once in the *stacked* layout (one dataset per
+variable with a run axis, :attr:`RunLayout.STACKED`); :class:`RunWriter` appends one
+sample at a time to a single run in the *groups* layout (``/runs/000``, the sample log of
+``rnmpct run``, :attr:`RunLayout.GROUPS`, also the layout of schema version 2). Both write
+the root attributes through the same function. A finished file carries a content digest
+(:mod:`rnmpct_cli.io.digest`) that :func:`read_results` checks; it reads both layouts.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import enum
 import os
 import shlex
 import sys
@@ -35,7 +37,28 @@ if TYPE_CHECKING:  # pragma: no cover
     import xarray
 
 #: Version of the results file's layout (root attribute ``schema_version``).
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
+
+#: The versions :func:`read_results` reads: 2 (every file in the groups layout) and 3.
+READABLE_VERSIONS = (2, 3)
+
+
+class RunLayout(enum.StrEnum):
+    """How the runs of a results file are stored (root attribute ``layout``, version 3).
+
+    A file of schema version 2 has no ``layout`` attribute: its runs are ``GROUPS``.
+    """
+
+    STACKED = "stacked"
+    """``/runs/<variable>``: one dataset per variable with a run axis first (runs × rows ×
+    columns), rows past a run's ``steps`` padded (:func:`write_results`)."""
+    GROUPS = "groups"
+    """``/runs/NNN/<variable>``: one group per run (:class:`RunWriter`'s runtime log)."""
+
+
+#: Padding of the stacked layout past a run's rows: NaN in float datasets, this in the
+#: integer ones (``status``, ``iterations``; not a :class:`SolveStatus` value).
+INT_PADDING = -1
 
 #: The one-line statement of the length conventions (root attribute ``conventions``).
 CONVENTIONS = (
@@ -53,12 +76,21 @@ FILE_KINDS = ("results", "runtime_log")
 #: its content digest (checked from metadata before anything is read).
 MAX_BYTES = 8 << 30
 
-#: Cap on the groups, datasets and attributes of a results file (about 48 per run).
+#: Cap on the groups, datasets and attributes of a results file (about 48 per run in the
+#: groups layout, about 50 in all in the stacked one).
 MAX_OBJECTS = 1_000_000
 
 #: Root attributes a writer sets itself (never copied from ``Results.attrs``).
 _OWN_ATTRS = frozenset(
-    {"schema_version", "file_kind", "unfinished", "content_check", DIGEST_ATTR, MANIFEST_ATTR}
+    {
+        "schema_version",
+        "file_kind",
+        "layout",
+        "unfinished",
+        "content_check",
+        DIGEST_ATTR,
+        MANIFEST_ATTR,
+    }
 )
 
 #: The signal group (dimension) of each two-dimensional dataset of a run.
@@ -415,6 +447,7 @@ def _write_root(
     command_line: str | None,
     attrs: Mapping[str, Any] | None,
     file_kind: str,
+    layout: RunLayout,
 ) -> None:
     """The root of a results file: its attributes and the name datasets (dimension scales).
 
@@ -434,6 +467,7 @@ def _write_root(
     h5.attrs["time_unit"] = header.time_unit
     h5.attrs["conventions"] = CONVENTIONS
     h5.attrs["file_kind"] = file_kind
+    h5.attrs["layout"] = layout.value
     h5.attrs["unfinished"] = int(file_kind == "runtime_log")
     for dim in ("state", "input", "perturbation", "output"):
         sig = header.signals(dim)
@@ -445,28 +479,22 @@ def _write_root(
 
 def _write_run(
     h5: Any,
-    index: int,
-    width: int,
     name: str,
     arrays: Mapping[str, np.ndarray],
     Ts: float,
     time_unit: str,
-    final_state: bool,
-    resizable: bool,
 ) -> Any:
-    """The group ``/runs/NNN`` of one run: the datasets of :data:`RUN_ARRAYS` with the
-    time axes ``time`` (one entry per row of ``x``) and ``step_time`` (T) as dimension
-    scales, the names attached to axis 1, the status flags, attributes ``name``, ``steps``
-    and ``final_state``. ``resizable``: every dataset chunked with an unlimited axis 0 (the
-    runtime log appends to them). Returns the group."""
-    g = h5["runs"].create_group(f"{index:0{width}d}")
+    """The group ``/runs/000`` of the groups layout (:class:`RunWriter`): the datasets of
+    :data:`RUN_ARRAYS` with the time axes ``time`` (one entry per row of ``x``) and
+    ``step_time`` (T) as dimension scales, the names attached to axis 1, the status flags,
+    attributes ``name``, ``steps`` and ``final_state`` (0); every dataset chunked with an
+    unlimited axis 0 (the runtime log appends to them). Returns the group."""
+    g = h5["runs"].create_group("000")
     g.attrs["name"] = name
     g.attrs["steps"] = int(arrays["u"].shape[0])
-    g.attrs["final_state"] = int(final_state)
+    g.attrs["final_state"] = 0
 
     def dataset(key: str, data: np.ndarray) -> Any:
-        if not resizable:
-            return g.create_dataset(key, data=data)
         rows = 64 if data.ndim == 2 else 256
         chunks = (rows, *(max(w, 1) for w in data.shape[1:]))
         return g.create_dataset(key, data=data, maxshape=(None, *data.shape[1:]), chunks=chunks)
@@ -490,6 +518,64 @@ def _write_run(
     return g
 
 
+def _pad_value(dtype: np.dtype) -> float | int:
+    """The padding of the stacked layout for a dataset of ``dtype``."""
+    return np.nan if np.dtype(dtype).kind == "f" else INT_PADDING
+
+
+def _stacked(runs: Sequence[RunResult], key: str, width: int | None) -> np.ndarray:
+    """``(R, rows, width)`` (or ``(R, rows)``) array of one variable of every run, rows past
+    a run's own padded (:func:`_pad_value`); ``rows`` is the longest run's."""
+    extra = int(key == "x")  # x has T+1 rows (write_results writes whole runs only)
+    rows = max((r.steps for r in runs), default=0) + extra
+    dtype = np.dtype(_SCALAR_DTYPES.get(key, "f8"))
+    shape = (len(runs), rows) if width is None else (len(runs), rows, width)
+    out = np.full(shape, _pad_value(dtype), dtype=dtype)
+    for i, r in enumerate(runs):
+        out[i, : r.steps + extra] = getattr(r, key)
+    return out
+
+
+def _write_stacked(h5: Any, results: Results) -> None:
+    """The runs of :func:`write_results` in the stacked layout (:attr:`RunLayout.STACKED`):
+    in ``/runs``, the run axis ``run`` (0..R−1) with ``name`` and ``steps`` on it, the
+    time axes ``time`` (T_max+1) and ``step_time`` (T_max) and one dataset per variable of
+    :data:`RUN_ARRAYS` (R, rows, columns), every axis with its dimension scale."""
+    runs = results.runs
+    g = h5["runs"]
+    g.attrs["padding"] = (
+        "rows past a run's steps (past steps+1 in x) hold NaN in float datasets and "
+        f"{INT_PADDING} in status and iterations"
+    )
+    T = max((r.steps for r in runs), default=0)
+    run = g.create_dataset("run", data=np.arange(len(runs), dtype=np.int64))
+    run.attrs["long_name"] = "index of the run, in scenario order"
+    run.make_scale("run")
+    names = g.create_dataset("name", data=_strings([r.name for r in runs]))
+    steps = g.create_dataset("steps", data=np.array([r.steps for r in runs], dtype=np.int64))
+    steps.attrs["long_name"] = "T of each run (x has T+1 rows)"
+    for d in (names, steps):
+        d.dims[0].attach_scale(run)
+    time = g.create_dataset("time", data=np.arange(T + 1) * float(results.Ts))
+    step_time = g.create_dataset("step_time", data=np.arange(T) * float(results.Ts))
+    for t, what in ((time, "k*Ts, one per row of x"), (step_time, "k*Ts, k = 0..T-1")):
+        t.attrs["units"] = results.time_unit
+        t.attrs["long_name"] = what
+    time.make_scale("time")
+    step_time.make_scale("step_time")
+    for key in RUN_ARRAYS:
+        dim = SIGNAL_DIMS.get(key)
+        width = len(results.signals(dim).names) if dim else None
+        d = g.create_dataset(key, data=_stacked(runs, key, width))
+        d.dims[0].attach_scale(run)
+        d.dims[1].attach_scale(time if key == "x" else step_time)
+        if dim:
+            d.dims[2].attach_scale(h5[dim])
+    g["status"].attrs["flag_values"] = np.array([int(s) for s in SolveStatus])
+    g["status"].attrs["flag_meanings"] = " ".join(s.name for s in SolveStatus)
+    g["solve_time"].attrs["units"] = "s"
+
+
 def _stamp(h5: Any, path: Path) -> None:
     """Mark a file finished and stamp its content digest (last, after everything else)."""
     h5.attrs["unfinished"] = 0
@@ -502,8 +588,9 @@ def _stamp(h5: Any, path: Path) -> None:
 class RunWriter:
     """A results file with one run, written in place one sample at a time.
 
-    The layout is :func:`write_results`'s (root attributes, name scales, ``/runs/000``)
-    with root attributes ``file_kind = "runtime_log"`` and ``unfinished = 1`` until
+    The layout is the groups layout (:attr:`RunLayout.GROUPS`: root attributes and name
+    scales as :func:`write_results` writes them, the run in ``/runs/000``) with root
+    attributes ``file_kind = "runtime_log"`` and ``unfinished = 1`` until
     :meth:`close` stamps the content digest; every dataset of the run is chunked with an
     unlimited first axis. ``x`` gets one row per :meth:`append` (so T rows and
     ``final_state = 0``) until :meth:`append_final_state`. Nothing is flushed here: the
@@ -543,13 +630,13 @@ class RunWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.h5 = h5py.File(self.path, "w")
         """The open file (for the owner's own root attributes)."""
-        _write_root(self.h5, header, artifact_sha256, command_line, attrs, "runtime_log")
+        _write_root(
+            self.h5, header, artifact_sha256, command_line, attrs, "runtime_log", RunLayout.GROUPS
+        )
         widths = {k: len(header.signals(d).names) for k, d in SIGNAL_DIMS.items()}
         empty = {k: np.zeros((0, w)) for k, w in widths.items()}
         empty.update({k: np.zeros(0, dtype=dt) for k, dt in _SCALAR_DTYPES.items()})
-        self.group = _write_run(
-            self.h5, 0, 3, name, empty, header.Ts, header.time_unit, False, resizable=True
-        )
+        self.group = _write_run(self.h5, name, empty, header.Ts, header.time_unit)
         """The group ``/runs/000``."""
         for key, dtype in (extra or {}).items():
             self.group.create_dataset(key, shape=(0,), maxshape=(None,), chunks=(256,), dtype=dtype)
@@ -663,16 +750,20 @@ def write_results(
     the file gets the mode of a new file, ``0o666 & ~umask``), stamped with its content
     digest (:func:`~rnmpct_cli.io.digest.write_digest`).
 
-    Schema (``schema_version`` 2, ``docs/results.md``): root attributes ``artifact_sha256``,
+    Schema (``schema_version`` 3, ``docs/results.md``): root attributes ``artifact_sha256``,
     ``command_line`` (default: this process's argv), ``created`` (ISO 8601 UTC),
     ``schema_version``, ``rnmpct_version``, ``Ts``, ``time_unit``, ``conventions``,
-    ``file_kind`` (``"results"``), ``unfinished`` (0), plus ``results.attrs``
-    (``spec_name``, ``spec_sha256``) and ``attrs``, and last ``content_sha256`` and
-    ``content_manifest``; root dimension scales ``state``, ``input``, ``perturbation``,
-    ``output`` (the names; attribute ``units``); one group per run ``/runs/000/``,
-    ``/runs/001/``, … with dimension scales ``time`` (one entry per row of ``x``) and
-    ``step_time`` (T), datasets ``x, u, y, y_s, y_t, w, status, solve_time, iterations``
-    and attributes ``name``, ``steps``, ``final_state``.
+    ``file_kind`` (``"results"``), ``layout`` (``"stacked"``), ``unfinished`` (0), plus
+    ``results.attrs`` (``spec_name``, ``spec_sha256``) and ``attrs``, and last
+    ``content_sha256`` and ``content_manifest``; root dimension scales ``state``,
+    ``input``, ``perturbation``, ``output`` (the names; attribute ``units``); in ``/runs``
+    the dimension scales ``run`` (R), ``time`` (T_max+1) and ``step_time`` (T_max), the
+    datasets ``name`` and ``steps`` (R,) and one dataset per variable with the run axis
+    first: ``x`` (R, T_max+1, n), ``u``, ``y``, ``y_s``, ``y_t``, ``w`` (R, T_max, ·),
+    ``status``, ``solve_time``, ``iterations`` (R, T_max); rows past a run's own T (T+1
+    in ``x``) hold NaN, or :data:`INT_PADDING` in the integer datasets. A few large
+    datasets instead of a group per run: the write and the digest walk touch about 20
+    objects whatever the number of runs.
 
     Parameters
     ----------
@@ -713,14 +804,10 @@ def write_results(
     path = Path(path)
     with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as h5:
-            _write_root(h5, results, artifact_sha256, command_line, attrs, "results")
-            width = max(3, len(str(max(len(results.runs) - 1, 0))))
-            for i, res in enumerate(results.runs):
-                arrays = {key: getattr(res, key) for key in RUN_ARRAYS}
-                _write_run(
-                    h5, i, width, res.name, arrays, results.Ts, results.time_unit,
-                    res.final_state, resizable=False,
-                )  # fmt: skip
+            _write_root(
+                h5, results, artifact_sha256, command_line, attrs, "results", RunLayout.STACKED
+            )
+            _write_stacked(h5, results)
             _stamp(h5, path)
             h5.flush()
         with open(tmp, "rb") as fh:
@@ -753,6 +840,66 @@ def _check_content(h5: Any, path: Path, attrs: Mapping[str, Any]) -> str:
     return "ok"
 
 
+def _layout_of(attrs: Mapping[str, Any], version: int) -> RunLayout:
+    """The layout of a file of ``version``: its root attribute ``layout`` (version 3), the
+    groups layout for version 2 (which has none)."""
+    if version == 2:
+        return RunLayout.GROUPS
+    value = attrs.get("layout")
+    try:
+        return RunLayout(value)
+    except ValueError:
+        raise ValueError(
+            f"root attribute 'layout' is {value!r}, not one of "
+            f"{', '.join(v.value for v in RunLayout)}"
+        ) from None
+
+
+def _read_groups(h5: Any, file_kind: str) -> list[RunResult]:
+    """The runs of the groups layout: one group ``/runs/NNN`` per run, in name order."""
+    out = []
+    for key in sorted(h5["runs"].keys()):
+        g = h5["runs"][key]
+        data = {k: np.asarray(g[k][()]) for k in RUN_ARRAYS}
+        final = g.attrs["final_state"]
+        if final not in (0, 1):
+            raise ValueError(f"run {key}: attribute final_state is {final!r}, not 0 or 1")
+        if file_kind != "runtime_log" and final == 0:
+            raise ValueError(f"run {key}: without its final state in a simulated file")
+        if int(g.attrs["steps"]) != data["u"].shape[0]:
+            raise ValueError(f"run {key}: attribute steps differs from the rows of u")
+        out.append(RunResult(**data, name=str(g.attrs.get("name", "")), final_state=bool(final)))
+    return out
+
+
+def _read_stacked(h5: Any) -> list[RunResult]:
+    """The runs of the stacked layout: each run's rows of the datasets of ``/runs``
+    (views of one array per variable, the padding past its ``steps`` left out)."""
+    g = h5["runs"]
+    steps = np.asarray(g["steps"][()])
+    names = g["name"].asstr()[()]
+    if steps.ndim != 1 or steps.dtype.kind not in "iu" or names.shape != steps.shape:
+        raise ValueError("/runs/steps and /runs/name: expected one integer and one name per run")
+    R = steps.shape[0]
+    data = {k: np.asarray(g[k][()]) for k in RUN_ARRAYS}
+    T = data["u"].shape[1] if data["u"].ndim == 3 else -1
+    for key, a in data.items():
+        ndim = 3 if key in SIGNAL_DIMS else 2
+        rows = T + 1 if key == "x" else T
+        if a.ndim != ndim or a.shape[:2] != (R, rows):
+            raise ValueError(f"/runs/{key} has shape {a.shape}: expected {R} runs of {rows} rows")
+    if R and (steps.min() < 0 or steps.max() > T):
+        raise ValueError(f"/runs/steps: a run of {int(steps.max())} samples in {T} rows")
+    return [
+        RunResult(
+            **{k: a[i, : int(steps[i]) + (k == "x")] for k, a in data.items()},
+            name=str(names[i]),
+            final_state=True,
+        )
+        for i in range(R)
+    ]
+
+
 def read_results(path: str | os.PathLike[str]) -> Results:
     """Read a file of :func:`write_results` (or the sample log of ``rnmpct run``).
 
@@ -760,12 +907,14 @@ def read_results(path: str | os.PathLike[str]) -> Results:
     file without a digest is read only when it is a runtime log whose writer never closed
     it (root attributes ``file_kind`` ``"runtime_log"`` and ``unfinished`` 1): then
     ``Results.attrs["content_check"]`` is ``"unfinished"`` (:attr:`Results.unfinished`),
-    else ``"ok"``.
+    else ``"ok"``. Both layouts are read (:class:`RunLayout`: the stacked one of
+    :func:`write_results`, the groups one of :class:`RunWriter` and of every file of
+    schema version 2).
 
     Parameters
     ----------
     path : path-like
-        The file; its ``schema_version`` must be :data:`SCHEMA_VERSION`.
+        The file; its ``schema_version`` must be one of :data:`READABLE_VERSIONS`.
 
     Returns
     -------
@@ -797,11 +946,12 @@ def read_results(path: str | os.PathLike[str]) -> Results:
             if k != MANIFEST_ATTR
         }
         version = int(attrs["schema_version"])
-        if version != SCHEMA_VERSION:
-            older = "an older" if version < SCHEMA_VERSION else "a newer"
+        if version not in READABLE_VERSIONS:
+            older = "an older" if version < min(READABLE_VERSIONS) else "a newer"
+            readable = " and ".join(str(v) for v in READABLE_VERSIONS)
             raise ResultsError(
                 f"{path}: results schema version {version} (written by {older} rnmpct); this "
-                f"rnmpct reads version {SCHEMA_VERSION}: run `rnmpct simulate` again"
+                f"rnmpct reads versions {readable}: run `rnmpct simulate` again"
             )
         attrs["content_check"] = _check_content(h5, path, attrs)
         try:
@@ -812,20 +962,12 @@ def read_results(path: str | os.PathLike[str]) -> Results:
                 )
                 for dim in ("state", "input", "perturbation", "output")
             }
-            out = []
-            for key in sorted(h5["runs"].keys()):
-                g = h5["runs"][key]
-                data = {k: np.asarray(g[k][()]) for k in RUN_ARRAYS}
-                final = g.attrs["final_state"]
-                if final not in (0, 1):
-                    raise ValueError(f"run {key}: attribute final_state is {final!r}, not 0 or 1")
-                if attrs["file_kind"] != "runtime_log" and final == 0:
-                    raise ValueError(f"run {key}: without its final state in a simulated file")
-                if int(g.attrs["steps"]) != data["u"].shape[0]:
-                    raise ValueError(f"run {key}: attribute steps differs from the rows of u")
-                out.append(
-                    RunResult(**data, name=str(g.attrs.get("name", "")), final_state=bool(final))
-                )
+            if _layout_of(attrs, version) is RunLayout.STACKED:
+                if attrs["file_kind"] != "results":
+                    raise ValueError("a stacked layout in a runtime log")
+                out = _read_stacked(h5)
+            else:
+                out = _read_groups(h5, attrs["file_kind"])
             return Results(
                 runs=tuple(out),
                 Ts=float(attrs["Ts"]),
@@ -836,7 +978,7 @@ def read_results(path: str | os.PathLike[str]) -> Results:
                 outputs=sig["output"],
                 attrs=attrs,
             )
-        except (KeyError, ValueError, TypeError) as exc:
+        except (KeyError, ValueError, TypeError, AttributeError) as exc:
             what = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
             raise ResultsError(f"{path}: malformed results file: {what}") from None
 
@@ -844,12 +986,15 @@ def read_results(path: str | os.PathLike[str]) -> Results:
 __all__ = [
     "CONVENTIONS",
     "FILE_KINDS",
+    "INT_PADDING",
     "MAX_BYTES",
     "MAX_OBJECTS",
+    "READABLE_VERSIONS",
     "RUN_ARRAYS",
     "SCHEMA_VERSION",
     "SIGNAL_DIMS",
     "Results",
+    "RunLayout",
     "RunResult",
     "RunWriter",
     "Signals",

@@ -190,16 +190,23 @@ def test_a_missing_backend_names_the_extra(
     assert not (tmp_path / "r.nc").exists()
 
 
-def test_xarray_opens_a_run_of_the_results_file_with_named_dimensions(
+def test_xarray_opens_the_runs_of_the_results_file_with_named_dimensions(
     results: Results, tmp_path: Path
 ) -> None:
+    """The stacked layout's /runs is one netCDF group: named dimensions run, time, ...;
+    each run's rows are its own, the rows past them NaN."""
     path = write_results(tmp_path / "r.h5", results, artifact_sha256="00")
-    with xr.open_dataset(path, group="runs/001", engine="h5netcdf") as ds:
-        assert ds["x"].dims == ("time", "state") and ds["u"].dims == ("step_time", "input")
-        assert ds["y_s"].dims == ("step_time", "output")
+    with xr.open_dataset(path, group="runs", engine="h5netcdf") as ds:
+        assert ds["x"].dims == ("run", "time", "state")
+        assert ds["u"].dims == ("run", "step_time", "input")
+        assert ds["y_s"].dims == ("run", "step_time", "output")
         assert not [d for d in ds.sizes if str(d).startswith("phony_dim")]
-        np.testing.assert_array_equal(ds["time"], TS * np.arange(results.runs[1].steps + 1))
-        np.testing.assert_array_equal(ds["x"], results.runs[1].x)
+        T_max = max(r.steps for r in results.runs)
+        np.testing.assert_array_equal(ds["time"], TS * np.arange(T_max + 1))
+        for i, run in enumerate(results.runs):
+            np.testing.assert_array_equal(ds["x"][i, : run.steps + 1], run.x)
+            assert np.isnan(ds["x"][i, run.steps + 1 :]).all()
+            assert int(ds["steps"][i]) == run.steps and str(ds["name"][i].values) == run.name
 
 
 def test_a_run_without_final_state_exports_x_missing_at_T(results: Results) -> None:

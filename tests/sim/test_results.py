@@ -1,6 +1,6 @@
 """Tests of rnmpct_cli.sim.results: the results file (atomic write, exact read back, schema
-version, time axis, names and units, dimension scales, file mode) and the summary of a run
-(hard-constraint violations, statuses counted by name)."""
+version, stacked and groups layouts, time axis, names and units, dimension scales, file
+mode) and the summary of a run (hard-constraint violations, statuses counted by name)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from conftest import CONFIGS, paper_design
 
 from rnmpct_cli.control import SolveStatus
 from rnmpct_cli.errors import ResultsError
-from rnmpct_cli.io.digest import DIGEST_ATTR, MANIFEST_ATTR
+from rnmpct_cli.io.digest import DIGEST_ATTR, MANIFEST_ATTR, write_digest
 from rnmpct_cli.model.spec import load_spec
 from rnmpct_cli.sim import (
     Results,
@@ -26,7 +26,15 @@ from rnmpct_cli.sim import (
     summary,
     write_results,
 )
-from rnmpct_cli.sim.results import RUN_ARRAYS, SCHEMA_VERSION, RunWriter
+from rnmpct_cli.sim.results import (
+    INT_PADDING,
+    MAX_BYTES,
+    MAX_OBJECTS,
+    RUN_ARRAYS,
+    SCHEMA_VERSION,
+    RunLayout,
+    RunWriter,
+)
 
 
 def fake_run(seed: int, T: int = 30, name: str = "") -> RunResult:
@@ -69,7 +77,8 @@ def test_results_file_roundtrip(tmp_path: Path, spec) -> None:
     attrs = back.attrs
     assert attrs["artifact_sha256"] == "ab" * 32
     assert attrs["command_line"] == "rnmpct simulate x"
-    assert attrs["schema_version"] == 2 and "T" in attrs["created"]
+    assert attrs["schema_version"] == 3 == SCHEMA_VERSION and "T" in attrs["created"]
+    assert attrs["layout"] == RunLayout.STACKED.value
     assert attrs["spec_name"] == "four_tank" and attrs["rnmpct_version"]
     assert attrs["content_check"] == "ok" and not back.unfinished
     assert MANIFEST_ATTR not in attrs and len(attrs[DIGEST_ATTR]) == 64
@@ -87,12 +96,51 @@ def test_results_file_roundtrip(tmp_path: Path, spec) -> None:
     back = read_results(path)
     assert len(back.runs) == 1 and back.attrs["artifact_sha256"] == "cd" * 32
     with h5py.File(path) as h5:
-        assert sorted(h5["runs/000"].keys()) == sorted([*RUN_ARRAYS, "time", "step_time"])
+        extra = ["run", "name", "steps", "time", "step_time"]
+        assert sorted(h5["runs"].keys()) == sorted([*RUN_ARRAYS, *extra])
         assert h5.attrs["file_kind"] == "results" and h5.attrs["unfinished"] == 0
-        assert len(h5.attrs[DIGEST_ATTR]) == 64 and h5["runs/000"].attrs["final_state"] == 1
+        assert len(h5.attrs[DIGEST_ATTR]) == 64
         assert sorted(RUN_ARRAYS) == sorted(
             ["x", "u", "y", "y_s", "y_t", "w", "status", "solve_time", "iterations"]
         )
+
+
+def test_the_stacked_layout_pads_the_shorter_runs(tmp_path: Path, spec) -> None:
+    """One dataset per variable, run axis first, as long as the longest run; a shorter
+    run's rows are its own, the rows past them NaN (-1 in the integer datasets)."""
+    runs = [fake_run(0, T=30, name="a"), fake_run(1, T=12, name="b")]
+    path = write_results(tmp_path / "r.h5", results_of(runs, spec), "00")
+    with h5py.File(path) as h5:
+        g = h5["runs"]
+        assert g["x"].shape == (2, 31, 4) and g["u"].shape == (2, 30, 2)
+        assert g["status"].shape == (2, 30) and g["status"].dtype == np.int64
+        np.testing.assert_array_equal(g["steps"][()], [30, 12])
+        assert list(g["name"].asstr()[()]) == ["a", "b"]
+        np.testing.assert_array_equal(g["x"][1, :13], runs[1].x)
+        assert np.isnan(g["x"][1, 13:]).all() and np.isnan(g["solve_time"][1, 12:]).all()
+        assert (g["status"][1, 12:] == INT_PADDING).all()
+        assert (g["iterations"][1, 12:] == INT_PADDING).all()
+        np.testing.assert_array_equal(g["iterations"][0], runs[0].iterations)
+
+
+def _objects(path: Path) -> int:
+    """Groups, datasets and attributes of a file (what the digest walk visits)."""
+    count = [len(h5py.File(path).attrs)]
+    with h5py.File(path) as h5:
+
+        def visit(_name, obj) -> None:
+            count[0] += 1 + len(obj.attrs)
+
+        h5.visititems(visit)
+    return count[0]
+
+
+def test_the_stacked_files_objects_do_not_grow_with_the_runs(tmp_path: Path, spec) -> None:
+    """The write and the digest walk touch the same objects for 2 runs as for 60."""
+    few = write_results(tmp_path / "a.h5", results_of([fake_run(i) for i in range(2)], spec), "0")
+    many = write_results(tmp_path / "b.h5", results_of([fake_run(i) for i in range(60)], spec), "0")
+    assert _objects(few) == _objects(many) <= 100
+    assert len(read_results(many).runs) == 60
 
 
 def test_the_file_describes_itself(tmp_path: Path, spec) -> None:
@@ -103,18 +151,20 @@ def test_the_file_describes_itself(tmp_path: Path, spec) -> None:
     with h5py.File(path) as h5:
         assert h5.attrs["Ts"] == 15.0 and h5.attrs["time_unit"] == "s"
         assert "T+1 rows" in h5.attrs["conventions"]
-        g = h5["runs/000"]
+        g = h5["runs"]
         np.testing.assert_array_equal(g["time"][()], [15.0 * k for k in range(10)])
         np.testing.assert_array_equal(g["step_time"][()], [15.0 * k for k in range(9)])
         assert g["time"].attrs["units"] == "s"
-        x_time, x_state = g["x"].dims[0][0], g["x"].dims[1][0]
-        assert x_time.name == "/runs/000/time" and x_state.name == "/state"
+        x_run, x_time, x_state = (g["x"].dims[i][0] for i in range(3))
+        assert x_run.name == "/runs/run" and x_time.name == "/runs/time"
+        assert x_state.name == "/state"
         assert [s.decode() for s in x_state[()]] == [v.name for v in spec.states]
         assert list(x_state.attrs["units"]) == [v.unit for v in spec.states]
         for key, dim in (("u", "input"), ("w", "perturbation"), ("y_s", "output")):
-            assert g[key].dims[0][0].name.endswith("/step_time")
-            assert g[key].dims[1][0].name == f"/{dim}"
-        assert g["status"].dims[0][0].name.endswith("/step_time")
+            assert g[key].dims[1][0].name.endswith("/step_time")
+            assert g[key].dims[2][0].name == f"/{dim}"
+        assert g["status"].dims[1][0].name.endswith("/step_time")
+        assert g["name"].dims[0][0].name == "/runs/run"
         meanings = g["status"].attrs["flag_meanings"].split()
         values = list(g["status"].attrs["flag_values"])
         assert dict(zip(meanings, values, strict=True)) == {s.name: int(s) for s in SolveStatus}
@@ -216,20 +266,23 @@ def test_the_schema_document_lists_every_dataset_and_status() -> None:
 @pytest.mark.parametrize(
     ("edit", "named"),
     [
-        (lambda h: h["runs/001/x"].__setitem__((3, 2), -h["runs/001/x"][3, 2]), "/runs/001/x"),
+        (lambda h: h["runs/x"].__setitem__((1, 3, 2), -h["runs/x"][1, 3, 2]), "/runs/x"),
         (
-            lambda h: h["runs/000/status"].__setitem__(0, (h["runs/000/status"][0] + 1) % 5),
-            "/runs/000/status",
+            lambda h: h["runs/status"].__setitem__((0, 0), (h["runs/status"][0, 0] + 1) % 5),
+            "/runs/status",
         ),
+        (lambda h: h["runs/u"].__setitem__((0, 6, 0), 1.0), "/runs/u"),  # in the padding
         (lambda h: h.attrs.__setitem__("Ts", 1.0), "/@Ts"),
-        (lambda h: h["runs/000"].attrs.__setitem__("name", "other"), "/runs/000@name"),
+        (lambda h: h["runs/name"].__setitem__(0, "other"), "/runs/name"),
+        (lambda h: h["runs/steps"].__setitem__(0, 7), "/runs/steps"),
+        (lambda h: h.attrs.__setitem__("layout", "groups"), "/@layout"),
         # the scales still list the removed datasets: refused before any digest is compared
-        (lambda h: h.__delitem__("runs/001"), "/input@REFERENCE_LIST: a reference that does not"),
+        (lambda h: h.__delitem__("runs/u"), "/input@REFERENCE_LIST: a reference that does not"),
         (lambda h: h.attrs.__setitem__("unfinished", 1), "/@unfinished"),
     ],
 )
 def test_a_tampered_results_file_is_refused_in_one_line(tmp_path: Path, spec, edit, named) -> None:
-    """One flipped value (or attribute, or a removed run) after writing: the content
+    """One flipped value (or attribute, or a removed dataset) after writing: the content
     digest no longer matches and read_results names the item."""
     path = tmp_path / "r.h5"
     write_results(path, results_of([fake_run(0, T=5), fake_run(1, T=7)], spec), "00")
@@ -308,20 +361,29 @@ def _layout(path: Path) -> dict[str, tuple]:
     return out
 
 
-def test_a_log_written_sample_by_sample_is_write_results_layout(tmp_path: Path, spec) -> None:
-    """RunWriter's file, closed, has write_results' datasets, shapes, scales and
-    attributes (plus its own), passes the digest, and reads back the same run."""
+def test_a_log_written_sample_by_sample_is_the_groups_layout(tmp_path: Path, spec) -> None:
+    """RunWriter's file, closed, has write_results' root attributes and name scales (plus
+    its own), its one run in the groups layout (/runs/000 with the datasets, shapes and
+    scales of schema version 2), passes the digest, and reads back the same run as the
+    stacked file of write_results."""
     run = fake_run(7, T=9, name="opc.tcp://h:1")
     log = tmp_path / "log.h5"
     _log(log, spec, run, final=True, close=True)
     ref = write_results(tmp_path / "r.h5", results_of([run], spec), "ab" * 32, "cmd")
     a, b = _layout(log), _layout(ref)
-    assert set(a) - set(b) == {"runs/000/sample"}
     assert set(a["/"]) - set(b["/"]) == {"url"} and set(b["/"]) <= set(a["/"])
-    for key in b:
-        if key != "/":
-            assert a[key] == b[key], key
+    assert set(a) - {"runs/000"} - {k for k in a if k.startswith("runs/000/")} == set(
+        k for k in b if not k.startswith("runs/")
+    )
+    for dim in ("state", "input", "perturbation", "output"):
+        assert a[dim][:2] == b[dim][:2], dim  # shape and dtype (the references differ)
+    group = {k.removeprefix("runs/000/") for k in a if k.startswith("runs/000/")}
+    assert group == {*RUN_ARRAYS, "time", "step_time", "sample"}
+    assert a["runs/000/x"][:3] == ((10, 4), "<f8", (("/runs/000/time",), ("/state",)))
+    assert a["runs/000/u"][:3] == ((9, 2), "<f8", (("/runs/000/step_time",), ("/input",)))
+    assert a["runs/000/status"][3] == b["runs/status"][3]  # the flag attributes
     back, again = read_results(log), read_results(ref)
+    assert back.attrs["layout"] == RunLayout.GROUPS.value
     assert runs_identical(back.runs[0], run, include_time=True) and back.runs[0].final_state
     assert runs_identical(back.runs[0], again.runs[0], include_time=True)
     assert back.attrs["file_kind"] == "runtime_log" and back.attrs["content_check"] == "ok"
@@ -334,6 +396,50 @@ def test_a_log_written_sample_by_sample_is_write_results_layout(tmp_path: Path, 
         h5["runs/000/u"][2, 0] += 1.0
     with pytest.raises(ResultsError, match=r"/runs/000/u changed"):
         read_results(log)
+
+
+def test_a_schema_2_results_file_is_read_in_the_groups_layout(tmp_path: Path, spec) -> None:
+    """A file as schema version 2 wrote it (runs in groups, no root attribute layout,
+    file_kind results) reads back its runs; a version-3 file whose layout says otherwise
+    is malformed, not misread."""
+    run = fake_run(9, T=6, name="old")
+    path = tmp_path / "v2.h5"
+    _log(path, spec, run, final=True, close=True)
+    with h5py.File(path, "a") as h5:  # what write_results of version 2 wrote
+        h5.attrs["schema_version"] = 2
+        h5.attrs["file_kind"] = "results"
+        del h5.attrs["layout"], h5.attrs["url"], h5["runs/000/sample"]
+        write_digest(h5, MAX_BYTES, MAX_OBJECTS)
+    back = read_results(path)
+    (got,) = back.runs
+    assert runs_identical(got, run, include_time=True) and got.name == "old"
+    for layout in ("groups", "other"):
+        with h5py.File(path, "a") as h5:
+            h5.attrs["schema_version"] = 3
+            h5.attrs["layout"] = layout
+            write_digest(h5, MAX_BYTES, MAX_OBJECTS)
+        if layout == "groups":
+            assert runs_identical(read_results(path).runs[0], run, include_time=True)
+        else:
+            with pytest.raises(ResultsError, match=r"malformed.*'layout' is 'other'"):
+                read_results(path)
+
+
+def test_a_stacked_file_of_inconsistent_shapes_is_malformed(tmp_path: Path, spec) -> None:
+    """Stamped anew after the edit (the digest matches): the shapes are still checked."""
+    path = write_results(tmp_path / "r.h5", results_of([fake_run(0, T=5)], spec), "00")
+    with h5py.File(path, "a") as h5:
+        h5["runs/steps"][0] = 6  # more samples than rows
+        write_digest(h5, MAX_BYTES, MAX_OBJECTS)
+    with pytest.raises(ResultsError, match=r"malformed.*/runs/steps: a run of 6 samples in 5"):
+        read_results(path)
+    with h5py.File(path, "a") as h5:
+        h5["runs/steps"][0] = 5
+        del h5["runs/y"]
+        h5["runs"].create_dataset("y", data=np.zeros((1, 4, 2)))
+        write_digest(h5, MAX_BYTES, MAX_OBJECTS)
+    with pytest.raises(ResultsError, match=r"malformed.*/runs/y has shape \(1, 4, 2\)"):
+        read_results(path)
 
 
 def test_an_unfinished_log_is_readable_and_flagged(tmp_path: Path, spec) -> None:
