@@ -18,9 +18,11 @@ this run and, with a baseline, this code's wall against the baseline's at the sa
 worker count; the load average before and after (the machine is shared: read the
 ratios, not the seconds), the issue's target (5 s wall for 100 runs x 400 samples) and
 whether every results file holds the same runs as the first's, bit for bit (solve times
-apart: ``runs_identical``). ``--split`` adds where the wall of one run of this code with
-K workers goes (import, load, controller, sweep, write, summary), measured in a fresh
-process as the CLI runs them.
+apart: ``runs_identical``; a baseline's file of schema version 2 is read in its groups
+layout). ``--split`` adds where the wall of one run with K workers goes (import, load,
+controller, sweep, write, summary), measured in a fresh process as the CLI runs them, for
+this code and, with ``--baseline``, for the baseline, one after the other. ``uptime`` is
+printed before and after.
 """
 
 from __future__ import annotations
@@ -88,6 +90,7 @@ def main() -> int:
             benv,
             base,
         )
+    print("uptime before:", uptime())
     load0 = os.getloadavg()
     times: dict[str, list[tuple[float, float]]] = {k: [] for k in variants}
     with tempfile.TemporaryDirectory() as tmp:
@@ -122,8 +125,20 @@ def main() -> int:
             ratio = ours_w / med[f"baseline, --workers {k}"]
             print(f"this code / baseline, --workers {k}: wall x{ratio:.3f}")
     if args.split:
-        split(workers, args.steps)
+        split(workers, args.steps, ROOT, "this code")
+        if args.baseline is not None:
+            split(workers, args.steps, args.baseline.resolve(), "baseline")
+    print("uptime after:", uptime())
     return 0 if all(same.values()) else 1
+
+
+def uptime() -> str:
+    """The machine's ``uptime`` line (its load averages), or the load averages alone."""
+    try:
+        done = subprocess.run(["uptime"], capture_output=True, text=True, check=True)
+        return done.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "load average {:.2f}, {:.2f}, {:.2f}".format(*os.getloadavg())
 
 
 _SPLIT = """
@@ -149,22 +164,29 @@ res = run_sweep(art, scen, workers=workers)
 t4 = time.perf_counter()
 write_results(out, Results.from_spec(res, s), file_sha256(art), "bench")
 t5 = time.perf_counter()
-rows = [summary(r, d) for r in res]
+try:
+    from rnmpct_cli.sim.results import summaries
+    rows = summaries(res, d)
+except ImportError:  # a baseline without it
+    rows = [summary(r, d) for r in res]
 t6 = time.perf_counter()
 print(f"import {t1 - t0:.2f}  load {t2 - t1:.2f}  controller {t3 - t2:.2f}  "
       f"sweep {t4 - t3:.2f}  write {t5 - t4:.2f}  summary {t6 - t5:.2f}  total {t6 - t0:.2f} s")
 """
 
 
-def split(workers: int, steps: int | None) -> None:
-    """Print the wall of each phase of one sweep with ``workers`` (a fresh process)."""
+def split(workers: int, steps: int | None, root: Path, label: str) -> None:
+    """Print the wall of each phase of one sweep with ``workers`` (a fresh process) of the
+    package in ``root`` (run there: ``python -c`` puts the working directory first)."""
     env = dict(os.environ)
     env.pop("PYTHONPATH", None)
+    if root != ROOT:
+        env["PYTHONPATH"] = str(root)
     with tempfile.TemporaryDirectory() as tmp:
         args = [str(ARTIFACT), str(workers), "-" if steps is None else str(steps)]
         cmd = [sys.executable, "-c", _SPLIT, *args, str(Path(tmp) / "s.h5")]
-        done = subprocess.run(cmd, check=True, env=env, cwd=ROOT, capture_output=True, text=True)
-    print(f"split, --workers {workers}: {done.stdout.strip()}")
+        done = subprocess.run(cmd, check=True, env=env, cwd=root, capture_output=True, text=True)
+    print(f"split, {label}, --workers {workers}: {done.stdout.strip()}")
 
 
 if __name__ == "__main__":

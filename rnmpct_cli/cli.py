@@ -819,7 +819,7 @@ def _statuses(counts: dict[str, int]) -> str:
 
 
 def _print_runs(d, results, plots: Path | None) -> int:
-    from .sim import summary
+    from .sim import summaries
 
     cols = (  # two-line headers: the numbers stay whole down to 80 columns
         "run",
@@ -835,7 +835,7 @@ def _print_runs(d, results, plots: Path | None) -> int:
         "closed loop (violations of the hard constraints must be <= 0)", *cols, right=cols[1:-1]
     )
     worst = -np.inf
-    rows = [summary(r, d) for r in results]
+    rows = summaries(results, d)
     for r, sm in zip(results, rows, strict=True):
         worst = max(worst, sm["x_violation"], sm["u_violation"])
         table.add_row(

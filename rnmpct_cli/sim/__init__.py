@@ -3,7 +3,8 @@
 Modules: :mod:`.scenarios` (initial state, setpoint schedule, perturbation; the paper's
 grid), :mod:`.closed_loop` (one run: :func:`simulate`), :mod:`.sweep` (many runs in worker
 processes or on dask: :func:`run_sweep`), :mod:`.results` (:class:`RunResult`, its
-summary and the results file: :class:`Results`, :func:`write_results`, :class:`RunWriter`
+summary (:func:`summary`, :func:`summaries` of many runs at once) and the results file:
+:class:`Results`, :func:`write_results`, :class:`RunWriter`
 appending to one run sample by sample, :func:`read_results`), :mod:`.export` (the runs as
 pandas, xarray, CSV, Parquet, NetCDF; its backends are the ``export`` extra, imported when
 called), :mod:`.plots` (the paper's figures; imports matplotlib, so it is not imported
@@ -22,6 +23,7 @@ from .results import (
     read_results,
     runs_identical,
     status_counts,
+    summaries,
     summary,
     write_results,
 )
@@ -71,6 +73,7 @@ __all__ = [
     "spec_schedule",
     "start_outside_box",
     "status_counts",
+    "summaries",
     "summary",
     "to_pandas",
     "to_xarray",

@@ -244,6 +244,76 @@ def summary(result: RunResult, design: Design) -> dict[str, Any]:
     }
 
 
+def summaries(runs: Sequence[RunResult], design: Design) -> list[dict[str, Any]]:
+    """:func:`summary` of every run, computed over all runs at once: the same dicts, value
+    for value (one projection on Y_t per distinct final target, the reductions over a
+    stack of the runs when they have the same length).
+
+    Parameters
+    ----------
+    runs : sequence of RunResult
+        The runs.
+    design : Design
+        Their design.
+
+    Returns
+    -------
+    list of dict
+        ``summary(run, design)`` for each run, in order.
+    """
+    runs = list(runs)
+    if not runs:
+        return []
+    shapes = {(r.x.shape, r.u.shape, r.steps) for r in runs}
+    if len(shapes) > 1 or runs[0].steps == 0:  # ragged: run by run
+        return [summary(r, design) for r in runs]
+    spec = design.spec
+    poly = design.setpoints.polytope
+    X = np.stack([r.x for r in runs])
+    U = np.stack([r.u for r in runs])
+    st = np.stack([r.solve_time for r in runs])
+    status = np.stack([r.status for r in runs])
+    xv = np.maximum(spec.x_min - X, X - spec.x_max).max(axis=(1, 2))
+    uv = np.maximum(spec.u_min - U, U - spec.u_max).max(axis=(1, 2))
+    stars: dict[bytes, np.ndarray] = {}
+    for r in runs:
+        key = r.y_t[-1].tobytes()
+        if key not in stars:
+            stars[key] = project_to_polytope(poly.A, poly.b, spec.T, r.y_t[-1])
+    ystar = np.stack([stars[r.y_t[-1].tobytes()] for r in runs])
+    dist_y = np.abs(np.stack([r.y[-1] for r in runs]) - ystar).max(axis=1)
+    dist_ys = np.abs(np.stack([r.y_s[-1] for r in runs]) - ystar).max(axis=1)
+    mean = np.mean(st, axis=1)
+    median = np.median(st, axis=1)
+    p95 = np.percentile(st, 95, axis=1)
+    codes = [int(s) for s in SolveStatus]
+    if not np.isin(status, codes).all():
+        status_counts(status.reshape(-1))  # raises, naming the bad codes
+    counts = (status[:, :, None] == np.array(codes)).sum(axis=1)
+    fallback = [codes.index(int(s)) for s in FALLBACK_STATUSES]
+    out = []
+    for i, r in enumerate(runs):
+        by_name = {s.name: int(counts[i, j]) for j, s in enumerate(SolveStatus)}
+        out.append(
+            {
+                "x_violation": float(xv[i]),
+                "u_violation": float(uv[i]),
+                "y_s_star": stars[r.y_t[-1].tobytes()].copy(),
+                "final_output_distance": float(dist_y[i]),
+                "final_ys_distance": float(dist_ys[i]),
+                "solve_time_mean": float(mean[i]),
+                "solve_time_median": float(median[i]),
+                "solve_time_p95": float(p95[i]),
+                "status_counts": by_name,
+                "fallbacks": int(counts[i, fallback].sum()),
+                "infeasible_starts": by_name[SolveStatus.INFEASIBLE_START.name],
+                "solved": by_name[SolveStatus.SOLVED.name],
+                "steps": r.steps,
+            }
+        )
+    return out
+
+
 @dataclass(frozen=True)
 class Signals:
     """Names and units of one group of signals (the states, inputs, perturbations or
@@ -1001,6 +1071,7 @@ __all__ = [
     "read_results",
     "runs_identical",
     "status_counts",
+    "summaries",
     "summary",
     "write_results",
 ]

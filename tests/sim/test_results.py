@@ -23,6 +23,7 @@ from rnmpct_cli.sim import (
     read_results,
     runs_identical,
     status_counts,
+    summaries,
     summary,
     write_results,
 )
@@ -238,6 +239,42 @@ def test_summary_counts_and_violations() -> None:
     A, b = design.setpoints.polytope.A, design.setpoints.polytope.b
     assert (A @ s["y_s_star"] <= b + 1e-9).all()
     assert s["final_output_distance"] == float(np.abs(run.y[-1] - s["y_s_star"]).max())
+
+
+def _same_summary(a: dict, b: dict) -> bool:
+    """Two summaries equal value for value (floats bit for bit)."""
+    if a.keys() != b.keys():
+        return False
+    for key in a:
+        x, y = a[key], b[key]
+        if isinstance(x, np.ndarray):
+            if x.tobytes() != np.asarray(y).tobytes():
+                return False
+        elif isinstance(x, float):
+            if np.float64(x).tobytes() != np.float64(y).tobytes():
+                return False
+        elif x != y:
+            return False
+    return True
+
+
+def test_summaries_of_many_runs_equal_each_runs_summary() -> None:
+    """The stacked computation gives summary()'s dicts bit for bit: runs of one length
+    (two final targets, one of them shared), and a ragged set (run by run)."""
+    design, _ = paper_design()
+    runs = [fake_run(s, T=40) for s in range(6)]
+    runs[2] = replace(runs[2], y_t=runs[0].y_t.copy())
+    got = summaries(runs, design)
+    assert len(got) == 6
+    for run, sm in zip(runs, got, strict=True):
+        assert _same_summary(sm, summary(run, design))
+    ragged = [fake_run(0, T=12), fake_run(1, T=5)]
+    for run, sm in zip(ragged, summaries(ragged, design), strict=True):
+        assert _same_summary(sm, summary(run, design))
+    assert summaries([], design) == []
+    bad = replace(runs[0], status=np.full(40, 9, dtype=np.int64))
+    with pytest.raises(ValueError, match=r"\[9\]"):
+        summaries([bad, runs[1]], design)
 
 
 def test_status_counts_by_name() -> None:
