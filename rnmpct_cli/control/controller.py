@@ -180,11 +180,16 @@ class TrackingMPC:
         self._checker = PlanChecker(build_check(self.data, self.plant), self.N, self.n)
         self.nlp = build_nlp(self.data, self.plant, self.layout)
         hess, jac = raw_derivatives(self.nlp, self.options)
-        self._compile = BackgroundCompile([hess, jac]) if self.options.compile else None
+        # the check is compiled with the derivatives (one library): every step evaluates it
+        # inside the wrapped call (four-tank: 15 -> 3.4 us a call, the same values)
+        funs = [hess, jac, self._checker.function]
+        self._compile = BackgroundCompile(funs) if self.options.compile else None
         fast = self._compile.result() if self._compile is not None else None
-        self._derivatives = derivative_functions(*(fast or (hess, jac)), self.layout)
+        self._derivatives = derivative_functions(*(fast or funs)[:2], self.layout)
+        if fast is not None:
+            self._checker = PlanChecker(fast[2], self.N, self.n)
         self.compiled = fast is not None
-        """True when the solvers evaluate compiled derivative functions."""
+        """True when the solvers evaluate compiled derivative functions (and check)."""
         self.solver: ca.Function
         self._fun: InPlace
         self._fun_ipopt: InPlace | None = None
@@ -205,6 +210,7 @@ class TrackingMPC:
         if which == self.options.solver:
             self.solver = solver
             self._fun_arg = self.layout.arg.split(fun.ins[0])  # views (_call_warm)
+            self._warm_views = self._stage_views(self._fun_arg)
         self._called.discard(fun.name())
         return fun
 
@@ -227,7 +233,8 @@ class TrackingMPC:
         fast = self._compile.result(wait=wait)
         if fast is None:
             return False
-        self._derivatives = derivative_functions(*fast, self.layout)
+        self._derivatives = derivative_functions(*fast[:2], self.layout)
+        self._checker = PlanChecker(fast[2], self.N, self.n)
         self.compiled = True
         self._fun_ipopt = None  # rebuilt on first use, from the compiled functions
         self._memo.clear()
@@ -363,6 +370,27 @@ class TrackingMPC:
             shift_stages(z[zl["x_hat"]], self.N)
         self.layout.shift_duals(lx, lg)
 
+    def _stage_views(
+        self, a: dict[str, np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+        """``(v (N, m), lam_x of v, the other stage-wise blocks as (N, ·))``: views of the
+        solver's input blocks ``a`` that :meth:`_shift` moves, for :meth:`_call_warm`."""
+        zl, gl, N = self.layout.z, self.layout.g, self.N
+        z, lx, lg = a["z"], a["lam_x"], a["lam_g"]
+        blocks = []
+        if self.layout.multiple:
+            blocks += [z[zl["x_hat"]], lx[zl["x_hat"]]]
+        if self.layout.staged:
+            blocks += [lx[zl["y_s_copies"]], lg[gl["copies"]]]
+        blocks += [lg[self.layout.state_rows()], lg[gl["inputs"]]]
+
+        def rows(a: np.ndarray) -> np.ndarray:
+            view = a.view()
+            view.shape = (N, -1)  # raises rather than copy: the views write into ``a``
+            return view
+
+        return rows(z[zl["v"]]), lx[zl["v"]], tuple(rows(b) for b in blocks)
+
     def _cold_guess(self, x: np.ndarray) -> np.ndarray:
         """y_s: the current output projected on Y_t (pulled 2 % toward its centre); v_j = u_s;
         x̂ by the prestabilised nominal rollout, clipped to X. A function of ``x`` and the
@@ -436,11 +464,16 @@ class TrackingMPC:
         """``_call(self._fun, self._guess(x), x, y_t)`` with a previous solution: the same
         shifted guess, written straight into the solver's input (no copies)."""
         a = self._fun_arg
-        z, lx, lg = a["z"], a["lam_x"], a["lam_g"]
-        z[:] = self._z
-        lx[:] = self._lam_x
-        lg[:] = self._lam_g
-        self._shift(z, lx, lg)
+        a["z"][:] = self._z
+        a["lam_x"][:] = self._lam_x
+        a["lam_g"][:] = self._lam_g
+        if self.options.shift_warm_start:  # _shift, on views prepared once per solver
+            v, lam_v, blocks = self._warm_views
+            v[:-1] = v[1:]
+            v[-1] = self._plan.u_s
+            lam_v[:] = 0.0
+            for b in blocks:
+                b[:-1] = b[1:]
         a["x"][:] = x
         a["y_t"][:] = y_t
         return self._run(self._fun)

@@ -297,14 +297,17 @@ def test_options_are_validated(case) -> None:
 
 
 def test_compiled_derivatives_change_no_bit_of_the_closed_loop(case) -> None:
-    """The derivative functions compiled to C (the default, when a C compiler exists)
-    and the uncompiled ones give the very same closed loop, bit for bit."""
+    """The derivative functions and the plan check compiled to C (the default, when a C
+    compiler exists) and the uncompiled ones give the very same closed loop, bit for bit
+    (the check's violation and cost too)."""
     design, plant = case
     fast = TrackingMPC(design, plant)
     slow = TrackingMPC(design, plant, ControllerOptions(compile=False))
     assert not slow.compiled and slow.compile_state is None
     if not fast.wait_compiled():
         pytest.skip("no C compiler: nothing compiled")
+    assert slow._checker.function.class_name() == "SXFunction"
+    assert fast._checker.function.class_name() == "External"  # compiled with the derivatives
     w = np.array([0.005, -0.005])
     for yt in TARGETS[:2]:
         xa, ra = _closed_loop(fast, plant, design.spec.scenario.x0, yt, w, 30)
@@ -314,6 +317,8 @@ def test_compiled_derivatives_change_no_bit_of_the_closed_loop(case) -> None:
         assert all(
             np.array_equal(a.v, b.v) and a.status is b.status for a, b in zip(ra, rb, strict=True)
         )
+        bits = [np.array([r.max_violation, r.cost]).tobytes() for r in (*ra, *rb)]
+        assert bits[: len(ra)] == bits[len(ra) :]
 
 
 def test_repeated_cold_start_is_the_same_as_a_fresh_one(case) -> None:
