@@ -146,6 +146,39 @@ def _sqp_options(o: ControllerOptions, staged: bool) -> dict[str, Any]:
     return opts
 
 
+def wrapped_problem(problem: dict[str, ca.SX]) -> dict[str, ca.MX]:
+    """The problem ``{"x", "p", "f", "g"}`` (SX expressions) as MX calls of ONE SX function
+    ``fg(x, p) -> (f, g)``, for solver instances built again and again for a few solves.
+
+    ``nlpsol`` of SX expressions builds its SX functions (``nlp_fg``, the gradient of the
+    Lagrangian by AD, ...) anew for every instance: about 4.5 ms for the four-tank's
+    phase-1 sqpmethod. Of these MX calls it builds thin MX functions around ``fg``, whose
+    derivatives CasADi caches while an instance that uses them lives: about 1.1 ms. Every
+    value a solver evaluates is ``fg``'s, the same SX algorithm on the same inputs, so a
+    solve gives the same numbers bit for bit (the derivative functions the solvers call
+    every iteration are passed in anyway). The MX layer costs about 13 us a solve (the
+    four-tank's online sqpmethod: 84 -> 97 us), so it pays for the phase-1 problem (a new
+    instance a run, a few solves each: :meth:`Phase1.fresh`), not for the online solver
+    (a new instance a run, hundreds of solves). Keep the result (and so ``fg``) for as long
+    as instances are made from it.
+
+    Parameters
+    ----------
+    problem : dict
+        ``x``, ``p``, ``f``, ``g`` (SX), e.g. of :func:`solver_problem`.
+
+    Returns
+    -------
+    dict
+        ``x``, ``p`` (MX symbols of the same sizes), ``f``, ``g`` (MX calls of ``fg``).
+    """
+    fg = ca.Function("rnmpct_fg", [problem["x"], problem["p"]], [problem["f"], problem["g"]])
+    x = ca.MX.sym("x", problem["x"].sparsity())
+    p = ca.MX.sym("p", problem["p"].sparsity())
+    f, g = fg(x, p)
+    return {"x": x, "p": p, "f": f, "g": g}
+
+
 def make_solver(
     which: str, nlp: Nlp, options: ControllerOptions, derivatives: Derivatives
 ) -> ca.Function:
@@ -204,6 +237,7 @@ class Phase1:
         g = pr["g"]
         g1 = ca.vertcat(g[lo.tolist()] + s, g[hi.tolist()] - s)
         self._problem = {"x": ca.vertcat(pr["x"], s), "p": pr["p"], "f": s, "g": g1}
+        self._wrapped = wrapped_problem(self._problem)  # fresh(): cheaper instances
         self._lbg = np.concatenate([nlp.lbg[lo], np.full(hi.size, -np.inf)])
         self._ubg = np.concatenate([np.full(lo.size, np.inf), nlp.ubg[hi]])
         self._lbx = np.concatenate([nlp.lbx, [0.0]])
@@ -245,7 +279,7 @@ class Phase1:
                 self._compile = None
         with jit.quiet_stdout():
             solver = ca.nlpsol(
-                "rnmpct_phase1", "sqpmethod", self._problem, {**self._opts, **self._derivatives}
+                "rnmpct_phase1", "sqpmethod", self._wrapped, {**self._opts, **self._derivatives}
             )
         sol = solver(
             x0=ca.vertcat(self._z0, self._s0),
@@ -322,4 +356,5 @@ __all__ = [
     "raw_derivatives",
     "solver_problem",
     "wrap_step",
+    "wrapped_problem",
 ]

@@ -1,8 +1,9 @@
 """Tests of rnmpct_cli.control.solver: the phase-1 problem with compiled derivative
-functions gives the uncompiled one's solution bit for bit."""
+functions, and built from the wrapped problem, gives the plain one's solution bit for bit."""
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pytest
 from conftest import paper_design
@@ -33,5 +34,27 @@ def test_phase1_compiled_derivatives_change_no_bit() -> None:
             rows.append(fun.outs[0].copy())
         outs.append(np.array(rows))
     assert fast._compile is None  # swapped in
+    assert np.isfinite(outs[0]).all()
+    assert outs[0].tobytes() == outs[1].tobytes()
+
+
+def test_phase1_of_the_wrapped_problem_changes_no_bit() -> None:
+    """fresh() builds its instances from wrapped_problem (MX calls of one SX function):
+    the same solutions bit for bit as instances of the SX expressions themselves."""
+    design, plant = paper_design()
+    ctrl = TrackingMPC(design, plant)
+    p1 = Phase1(ctrl.nlp, ctrl.layout, ControllerOptions(compile=False))
+    x0 = np.array(design.spec.scenario.x0, dtype=float)
+    assert isinstance(p1._wrapped["x"], ca.MX) and isinstance(p1._problem["x"], ca.SX)
+    outs = []
+    for problem in (p1._wrapped, p1._problem):
+        p1._wrapped = problem  # fresh() builds from this one
+        fun = p1.fresh()
+        rows = []
+        for yt in ([0.65, 0.65], [0.35, 0.35], [0.65, 0.65]):  # the last: a hot start
+            fun.ins[0][:] = np.concatenate([ctrl._cold_guess(x0), x0, yt])
+            fun()
+            rows.append(fun.outs[0].copy())
+        outs.append(np.array(rows))
     assert np.isfinite(outs[0]).all()
     assert outs[0].tobytes() == outs[1].tobytes()
