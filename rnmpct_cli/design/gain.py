@@ -535,8 +535,8 @@ def lmi_blocks(
     W: Any,
     Y: Any,
     zeta: float,
-    Qh: np.ndarray,
-    Rh: np.ndarray,
+    Qh: np.ndarray | None = None,
+    Rh: np.ndarray | None = None,
     mu: float = 0.0,
 ) -> list[Any]:
     """The contraction and decrease LMIs at one linearisation, as Schur blocks in ``(W, Y)``.
@@ -557,23 +557,25 @@ def lmi_blocks(
         ``K W``.
     zeta : float
         The contraction factor the LMI imposes.
-    Qh : (n, n) array
-        ``Q½``.
-    Rh : (m, m) array
-        ``R½``.
+    Qh : (n, n) array or None
+        ``Q½``; None: the contraction alone.
+    Rh : (m, m) array or None
+        ``R½`` (with ``Qh``).
     mu : float
         Margin on each block (0: none).
 
     Returns
     -------
     list
-        The two cvxpy constraints.
+        The cvxpy constraints (two, or the contraction alone).
     """
     import cvxpy as cp
 
     n, m = B.shape
     AW = A @ W + B @ Y
     c = cp.bmat([[zeta * W, AW.T], [AW, W]])
+    if Qh is None or Rh is None:
+        return [c >> mu * np.eye(2 * n)] if mu > 0 else [c >> 0]
     d = cp.bmat(
         [
             [W, AW.T, W @ Qh, Y.T @ Rh],

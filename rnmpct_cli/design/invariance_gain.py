@@ -9,14 +9,16 @@ plants whose Assumption 7.5 fails is the linearised invariance
 around a steady state. Both ``c`` and the room are lengths in the P-norm, so only the shape
 of P and the contraction ζ decide; the volume objective ignores the box ``F(N_p−1)``.
 
-:func:`room_gain_lmi` solves, for one ζ, the same contraction and decrease LMIs (with the
-design's slack) with the room of one steady state as the fit and
+:func:`room_gain_lmi` solves, for one ζ, the same contraction LMIs (with the design's slack)
+with the room of one steady state as the fit, scaled by γ, and
 
-    minimise t   subject to   eᵀ W⁻¹ e ≤ t  for every vertex e of F(0)
+    minimise γ   subject to   eᵀ W⁻¹ e ≤ 1  for every vertex e of F(0)
 
-(``W = P⁻¹``; the Schur complement ``[[t, eᵀ], [e, W]] ⪰ 0``, exact for a box with at most
+(``W = P⁻¹``; the Schur complement ``[[1, eᵀ], [e, W]] ⪰ 0``, exact for a box with at most
 :data:`MAX_VERTICES` distinct vertices, else the sufficient S-procedure
-``[[W, diag F], [diag F, diag λ]] ⪰ 0``, ``Σ λ ≤ t``). :func:`invariance_gain` does it for
+``[[W, diag F], [diag F, diag λ]] ⪰ 0``, ``Σ λ ≤ 1``): the smallest inflation against the
+room, whatever the scale of P (:func:`inflation_ratio`); P is then scaled so that the
+decrease LMIs hold. :func:`invariance_gain` does it for
 a list of ζ and keeps the pair with the largest linearised capacity
 (:func:`linearised_capacity`) at ``N_p = 1`` (``F(0) = L_w w̄`` and ``R(1) = F(0)`` do not
 depend on K, so the score needs no new Lipschitz table). Nothing here is part of the
@@ -35,13 +37,16 @@ from ..errors import DesignError, DesignFailure
 from ..model.plant import Plant, SteadyStates, steady_state
 from ..sets.polytope import region_grid
 from .diagnostics import invariance_root, zeta_eff
-from .gain import LMI_RTOL, _sqrtm_psd, lmi_blocks, lmi_residuals, steady_linearisations
+from .gain import LMI_RTOL, lmi_blocks, lmi_residuals, steady_linearisations
 from .setpoints import steady_margins
 from .tubes import compute_tubes, empty_stages
 from .types import Design, require, terminal_inflation
 
 MAX_VERTICES = 64
 """Distinct vertices of F(0) up to which the inflation is bounded exactly (vertex LMIs)."""
+
+CONTRACTION_MARGIN = 1e-4
+"""Relative margin on ζ in the solve, so that the solver's point passes the exact check at ζ."""
 
 ZETA_GRID = (0.3, 0.5, 0.65, 0.75, 0.85, 0.9, 0.95)
 """Contraction factors scored besides the design's own candidates."""
@@ -102,6 +107,40 @@ def box_vertices(F: np.ndarray) -> np.ndarray:
     return E
 
 
+def inflation_ratio(
+    K: np.ndarray, P: np.ndarray, room_x: np.ndarray, room_u: np.ndarray, F: np.ndarray
+) -> float:
+    """``max_e eᵀPe · max(max_i (P⁻¹)_ii / r_x,i², max_k (K P⁻¹ Kᵀ)_kk / r_u,k²)``.
+
+    The squared inflation of Ω over the vertices e of the box F, in units of the largest
+    level whose ellipsoid ``{δᵀPδ ≤ ρ}`` fits the room (the support function along each
+    state and each input): the same for P and any multiple of it.
+
+    Parameters
+    ----------
+    K : (m, n) array
+        The gain.
+    P : (n, n) array
+        The terminal weight.
+    room_x : (n,) array
+        Room along each state.
+    room_u : (m,) array
+        Room along each input.
+    F : (n,) array
+        Half-widths of the box.
+
+    Returns
+    -------
+    float
+    """
+    E = box_vertices(np.asarray(F, dtype=float))
+    Pi = np.linalg.inv(P)
+    fit = max(
+        float(np.max(np.diag(Pi) / room_x**2)), float(np.max(np.diag(K @ Pi @ K.T) / room_u**2))
+    )
+    return float(np.einsum("ij,jk,ik->i", E, P, E).max()) * fit
+
+
 def room_gain_lmi(
     A: np.ndarray,
     B: np.ndarray,
@@ -113,12 +152,17 @@ def room_gain_lmi(
     room_u: np.ndarray,
     F: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, float, str]:
-    """The LMIs of the design with the smallest inflation ``c² = t`` against a given room.
+    """The LMIs of the design with the smallest :func:`inflation_ratio` against a room.
 
-    In coordinates scaled by the room (``x = diag(room_x) x̃``, ``u = diag(room_u) ũ``) the
-    unit ellipsoid must fit the unit box (``W_ii ≤ 1``, ``K_i W K_iᵀ ≤ 1``) and t is
-    minimised (module doc). Accepted only when every residual of
-    :func:`~rnmpct_cli.design.gain.lmi_residuals` at ``zeta_lmi`` is ``≤ LMI_RTOL``.
+    In coordinates scaled by the room (``x = diag(room_x) x̃``, ``u = diag(room_u) ũ``),
+    with ``W = P⁻¹``, ``Y = K W``: the contraction LMIs ``A_K,jᵀ P A_K,j ⪯ ζ P``, the box F
+    inside the unit ellipsoid (module doc) and ``W_ii ≤ γ``, ``K_i W K_iᵀ ≤ γ``; γ is
+    minimised. All of these are invariant under ``P → α P``; the decrease
+    ``A_K,jᵀ P A_K,j − P ⪯ −Q − Kᵀ R K`` is not, and holds for ``α P`` with
+    ``α = max_j λ_max((P − A_K,jᵀ P A_K,j)⁻¹ (Q + Kᵀ R K))`` (the difference is positive
+    definite by the contraction), which the returned P carries (times ``1 + 1e-6``).
+    Accepted only when every residual of :func:`~rnmpct_cli.design.gain.lmi_residuals` at
+    ``zeta_lmi`` is ``≤ LMI_RTOL``.
 
     Parameters
     ----------
@@ -145,8 +189,8 @@ def room_gain_lmi(
     -------
     K : (m, n) array
     P : (n, n) array
-    t : float
-        ``max_e eᵀPe`` over the vertices of F, as the solver found it.
+    ratio : float
+        :func:`inflation_ratio` of ``(K, P)``.
     status : str
         The solver's status.
 
@@ -162,26 +206,25 @@ def room_gain_lmi(
     Dx, Du = np.asarray(room_x, dtype=float), np.asarray(room_u, dtype=float)
     At = A / Dx[None, :, None] * Dx[None, None, :]
     Bt = B / Dx[None, :, None] * Du[None, None, :]
-    Qh, Rh = _sqrtm_psd(Q * np.outer(Dx, Dx)), _sqrtm_psd(R * np.outer(Du, Du))
     Ft = np.asarray(F, dtype=float) / Dx
     W = cp.Variable((n, n), symmetric=True)
     Y = cp.Variable((m, n))
-    t = cp.Variable(nonneg=True)
+    g = cp.Variable(nonneg=True)
     cons = [W >> 1e-9 * np.eye(n)]
-    for j in range(len(At)):
-        cons += lmi_blocks(At[j], Bt[j], W, Y, zeta_lmi, Qh, Rh)
-    cons += [W[i, i] <= 1.0 for i in range(n)]
-    cons += [
-        cp.bmat([[np.ones((1, 1)), Y[i : i + 1, :]], [Y[i : i + 1, :].T, W]]) >> 0 for i in range(m)
-    ]
+    for j in range(len(At)):  # a hair stricter: the optimum lies on the LMIs' boundary
+        cons += lmi_blocks(At[j], Bt[j], W, Y, zeta_lmi * (1 - CONTRACTION_MARGIN))
+    cons += [W[i, i] <= g for i in range(n)]
+    gg = cp.reshape(g, (1, 1), order="C")
+    cons += [cp.bmat([[gg, Y[i : i + 1, :]], [Y[i : i + 1, :].T, W]]) >> 0 for i in range(m)]
     E = box_vertices(Ft)
-    tt = cp.reshape(t, (1, 1), order="C")
     if len(E) <= MAX_VERTICES:
-        cons += [cp.bmat([[tt, e[None, :]], [e[:, None], W]]) >> 0 for e in E]
+        cons += [cp.bmat([[np.ones((1, 1)), e[None, :]], [e[:, None], W]]) >> 0 for e in E]
     else:
-        lam = cp.Variable(n, nonneg=True)
-        cons += [cp.bmat([[W, np.diag(Ft)], [np.diag(Ft), cp.diag(lam)]]) >> 0, cp.sum(lam) <= t]
-    prob = cp.Problem(cp.Minimize(t), cons)
+        nz = np.flatnonzero(Ft > 0)
+        lam = cp.Variable(nz.size, nonneg=True)
+        G = np.diag(Ft)[:, nz]
+        cons += [cp.bmat([[W, G], [G.T, cp.diag(lam)]]) >> 0, cp.sum(lam) <= 1]
+    prob = cp.Problem(cp.Minimize(g), cons)
     where = f"inflation LMI for zeta={zeta:g}"
     try:
         prob.solve(solver=cp.CLARABEL)
@@ -201,6 +244,16 @@ def room_gain_lmi(
     K = Y.value @ np.linalg.inv(Wv) * Du[:, None] / Dx[None, :]
     P = np.linalg.inv(Wv) / np.outer(Dx, Dx)
     P = 0.5 * (P + P.T)
+    AK = A + B @ K
+    gap = P[None] - np.transpose(AK, (0, 2, 1)) @ P @ AK  # ⪰ (1 − ζ) P by the contraction
+    if not np.linalg.eigvalsh(gap).min() > 0:
+        raise DesignError(
+            f"{where}: the solver's K does not contract P ({prob.status})",
+            DesignFailure.LMI_INACCURATE,
+        )
+    Lg = np.linalg.inv(np.linalg.cholesky(gap))
+    alpha = float(np.linalg.eigvalsh(Lg @ (Q + K.T @ R @ K) @ np.transpose(Lg, (0, 2, 1))).max())
+    P = P * alpha * (1 + 1e-6)
     c, d = lmi_residuals(K, P, A, B, Q, R, zeta_lmi)
     miss = float(max(c.max(), d.max()))
     if not miss <= LMI_RTOL:
@@ -209,7 +262,7 @@ def room_gain_lmi(
             f"({prob.status})",
             DesignFailure.LMI_INACCURATE,
         )
-    return K, P, float(t.value), prob.status
+    return K, P, inflation_ratio(K, P, Dx, Du, F), prob.status
 
 
 def linearised_capacity(

@@ -7,6 +7,7 @@ model is linear), and the design iteration against the horizon retry alone."""
 
 from __future__ import annotations
 
+import importlib
 import itertools
 from dataclasses import replace
 
@@ -77,43 +78,51 @@ def test_box_vertices_are_the_distinct_corners() -> None:
     assert {tuple(e) for e in E} == corners
 
 
-def test_the_room_lmi_meets_the_lmis_fits_the_room_and_beats_the_volume_lmi() -> None:
+def _ratio_by_hand(K, P, room_x, room_u, F) -> float:
+    """Squared inflation over every vertex, in units of the largest level that fits."""
+    Pi = np.linalg.inv(P)
+    widths = np.concatenate([np.diag(Pi) / room_x**2, np.diag(K @ Pi @ K.T) / room_u**2])
+    return _max_over_vertices(P, F) * float(widths.max())
+
+
+def test_the_room_lmi_meets_the_lmis_and_beats_the_volume_lmi() -> None:
     A, B = _two_plants()
     Q, R = np.diag([1.0, 0.5]), np.array([[0.1]])
     zeta = 0.9
     room_x, room_u = np.array([0.4, 0.3]), np.array([0.5])
-    F = np.array([0.01, 0.03])
-    K, P, t, status = room_gain_lmi(A, B, Q, R, zeta, zeta, room_x, room_u, F)
+    F = np.array([0.0, 0.05])  # the perturbation enters the second state only
+    K, P, ratio, status = room_gain_lmi(A, B, Q, R, zeta, zeta, room_x, room_u, F)
     assert status == "optimal"
     assert _lmis_hold(A, B, K, P, Q, R, zeta)
-    Pi = np.linalg.inv(P)
-    assert np.all(np.sqrt(np.diag(Pi)) <= room_x * (1 + 1e-6))
-    assert np.sqrt(K @ Pi @ K.T)[0, 0] <= room_u[0] * (1 + 1e-6)
-    assert _max_over_vertices(P, F) == pytest.approx(t, rel=1e-5)
-    # the volume LMI's (K, P) fitted into the same room is feasible for the room LMI
-    # (P scaled up keeps the decrease), so its inflation is no smaller
+    assert ratio == pytest.approx(_ratio_by_hand(K, P, room_x, room_u, F), rel=1e-9)
+    # the volume LMI's (K, P) meets the same contraction LMIs, and the ratio does not
+    # depend on the scale of P: it is feasible for the room LMI, so no better
     Kv, Pv, _, _ = solve_gain_lmi(A, B, Q, R, zeta, room_x, room_u)
-    Pvi = np.linalg.inv(Pv)
-    grow = max(
-        float(np.max(np.diag(Pvi) / room_x**2)), float((Kv @ Pvi @ Kv.T)[0, 0] / room_u[0] ** 2)
-    )
-    Pv_fit = Pv * max(grow, 1.0)
-    assert _lmis_hold(A, B, Kv, Pv_fit, Q, R, zeta)
-    assert t <= _max_over_vertices(Pv_fit, F) * (1 + 1e-6)
+    assert _lmis_hold(A, B, Kv, Pv, Q, R, zeta)
+    volume = _ratio_by_hand(Kv, Pv, room_x, room_u, F)
+    assert ratio <= volume * (1 + 1e-5)
+    assert ratio < 0.85 * volume  # and here clearly better (0.032 against 0.040): the volume
+    # objective ignores F
 
 
-def test_beyond_the_vertex_limit_the_bound_still_covers_every_vertex() -> None:
+def test_beyond_the_vertex_limit_the_s_procedure_is_sound_and_no_better(monkeypatch) -> None:
     """n = 7 with every half-width nonzero: 128 vertices > MAX_VERTICES, so the S-procedure
-    bounds the inflation; every vertex must lie inside it."""
+    bounds the inflation. Its feasible set lies inside the vertex LMIs' (every vertex of the
+    box is in the ellipsoid), so the exact vertex LMIs do at least as well."""
     n = 7
     rng = np.random.default_rng(3)
     A = np.stack([0.8 * np.eye(n) + 0.05 * rng.standard_normal((n, n)) for _ in range(2)])
     B = np.stack([rng.standard_normal((n, 1)) * 0.1 for _ in range(2)])
     F = 0.01 * (1 + rng.random(n))
+    args = (A, B, np.eye(n), np.eye(1), 0.9, 0.9, np.ones(n), np.ones(1), F)
     assert 2**n > MAX_VERTICES
-    K, P, t, _ = room_gain_lmi(A, B, np.eye(n), np.eye(1), 0.9, 0.9, np.ones(n), np.ones(1), F)
+    K, P, ratio, _ = room_gain_lmi(*args)
     assert _lmis_hold(A, B, K, P, np.eye(n), np.eye(1), 0.9)
-    assert _max_over_vertices(P, F) <= t * (1 + 1e-6)
+    assert ratio == pytest.approx(_ratio_by_hand(K, P, np.ones(n), np.ones(1), F), rel=1e-9)
+    module = importlib.import_module("rnmpct_cli.design.invariance_gain")  # not the function
+    monkeypatch.setattr(module, "MAX_VERTICES", 2**n)
+    _, _, exact, _ = room_gain_lmi(*args)
+    assert exact <= ratio * (1 + 1e-5)
 
 
 def test_the_chosen_pair_scores_by_hand_and_beats_the_tries(failed_try) -> None:
