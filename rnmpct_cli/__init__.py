@@ -55,6 +55,8 @@ from .errors import (
     RnmpctError,
     SchedulerError,
     SpecError,
+    WorkerMismatch,
+    WorkerMismatchError,
 )
 from .executor import DaskExecutor, Executor, LocalExecutor, connect_scheduler
 from .io import diff_artifacts, load_design, save_design
@@ -127,6 +129,8 @@ __all__ = [
     "StepResult",
     "TrackingMPC",
     "Verification",
+    "WorkerMismatch",
+    "WorkerMismatchError",
     "__version__",
     "build_plant",
     "certified_level",

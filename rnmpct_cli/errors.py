@@ -58,6 +58,38 @@ class SchedulerError(RnmpctError):
     scheduler answers."""
 
 
+class WorkerMismatch(Enum):
+    """What differs between a worker of a cluster and the client (:class:`WorkerMismatchError`)."""
+
+    ENVIRONMENT = "environment"
+    """Another version of Python or of a package the results depend on (or of the compiled
+    interval interpreter's availability)."""
+    RECIPE = "recipe"
+    """The worker reads another content from the recipe (the spec and matrices) than the
+    client wrote: another definition of its classes."""
+
+
+class WorkerMismatchError(SchedulerError):
+    """A worker of a ``--scheduler`` cluster whose environment or reading of the spec differs
+    from the client's: its results could differ from this machine's, so it is refused.
+
+    Parameters
+    ----------
+    message : str
+        What differs (the package and both versions, or the digests), for the user.
+    mismatch : WorkerMismatch
+        The typed kind of difference.
+    """
+
+    def __init__(self, message: str, mismatch: WorkerMismatch) -> None:
+        self.mismatch = mismatch
+        super().__init__(message)
+
+    def __reduce__(self) -> tuple[type[WorkerMismatchError], tuple[str, WorkerMismatch]]:
+        # raised on a worker, re-raised in the client: pickled with both arguments
+        return (type(self), (str(self), self.mismatch))
+
+
 class DesignFailure(Enum):
     """Why a design step (or a whole try of the design iteration) failed.
 

@@ -15,21 +15,37 @@ tapes). In this process it is passed as it is. A worker of a cluster builds its 
 :class:`Recipe`: a small picklable description (the spec, the gain) whose
 :meth:`Recipe.build` makes the object anew, once per worker process (cached by
 :attr:`Recipe.key`).
+
+Before a worker builds anything it checks that it would compute what the client computes:
+its :func:`environment` (Python, the package and the libraries the results depend on, the
+compiled interval interpreter) must equal the client's, and the :func:`content_digest` of
+the recipe as the worker reads it (field by field, through the worker's own classes) must
+equal the digest the client wrote. Otherwise the piece fails with a
+:class:`~rnmpct_cli.errors.WorkerMismatchError` that names the difference, raised in the
+client (one line, exit code 2 from the CLI).
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import enum
+import functools
 import hashlib
+import importlib.metadata
 import pickle
+import platform
 import socket
 import threading
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar, runtime_checkable
 
-from .errors import MissingDependencyError, SchedulerError
+import numpy as np
+
+from ._version import __version__
+from .errors import MissingDependencyError, SchedulerError, WorkerMismatch, WorkerMismatchError
 
 T = TypeVar("T")
 A = TypeVar("A")
@@ -48,9 +64,14 @@ __all__ = [
     "LocalExecutor",
     "Recipe",
     "connect_scheduler",
+    "content_digest",
+    "environment",
     "fingerprint",
     "open_executor",
 ]
+
+#: The distributions whose versions the results depend on (:func:`environment`).
+PACKAGES = ("numpy", "scipy", "casadi")
 
 
 @runtime_checkable
@@ -135,6 +156,144 @@ def fingerprint(*parts: Any) -> str:
     return hashlib.sha256(pickle.dumps(parts, protocol=4)).hexdigest()
 
 
+@functools.cache
+def environment() -> tuple[tuple[str, str], ...]:
+    """What the results of a piece depend on besides its inputs, as ``(name, version)``
+    pairs: the Python implementation and version, this package, :data:`PACKAGES`, and
+    whether the compiled interval interpreter runs here (with its library-function rules)
+    (cached per process).
+
+    Returns
+    -------
+    tuple of (str, str)
+    """
+    from .certify.native import libm_rules_ok, native_library
+
+    pairs = [
+        ("python", f"{platform.python_implementation()} {platform.python_version()}"),
+        ("rnmpct", __version__),
+    ]
+    for name in PACKAGES:
+        try:
+            pairs.append((name, importlib.metadata.version(name)))
+        except importlib.metadata.PackageNotFoundError:  # pragma: no cover - environment
+            pairs.append((name, "absent"))
+    native = native_library() is not None
+    pairs.append(("native interval interpreter", "yes" if native else "no"))
+    pairs.append(("native library-function rules", "yes" if native and libm_rules_ok() else "no"))
+    return tuple(pairs)
+
+
+def _feed(h: Any, obj: Any) -> None:
+    """Hash ``obj`` into ``h``, tagged by kind (see :func:`content_digest`)."""
+
+    def tag(kind: str, text: str = "") -> None:
+        h.update(f"{kind}:{len(text)}:{text};".encode())
+
+    if obj is None or isinstance(obj, bool | int | str):
+        tag(type(obj).__name__, repr(obj))
+    elif isinstance(obj, float):
+        tag("float", obj.hex())
+    elif isinstance(obj, np.ndarray):
+        a = np.ascontiguousarray(obj)
+        tag("ndarray", f"{a.dtype.str}{a.shape}")
+        h.update(a.tobytes())
+    elif isinstance(obj, np.generic):
+        _feed(h, obj.item())
+    elif isinstance(obj, enum.Enum):
+        tag("enum", f"{type(obj).__qualname__}.{obj.name}")
+        _feed(h, obj.value)
+    elif dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        flds = dataclasses.fields(obj)
+        tag("dataclass", f"{type(obj).__qualname__}[{len(flds)}]")
+        for f in flds:
+            tag("field", f.name)
+            _feed(h, getattr(obj, f.name))
+    elif isinstance(obj, Mapping):
+        tag("mapping", str(len(obj)))
+        for k in sorted(obj, key=repr):
+            _feed(h, k)
+            _feed(h, obj[k])
+    elif isinstance(obj, tuple | list):
+        tag(type(obj).__name__, str(len(obj)))
+        for v in obj:
+            _feed(h, v)
+    else:
+        raise TypeError(f"content_digest: cannot hash a {type(obj).__qualname__}")
+
+
+def content_digest(obj: Any) -> str:
+    """SHA-256 of the content of ``obj`` read through its classes: dataclasses field by
+    field (by the fields their class declares), numpy arrays by dtype, shape and bytes,
+    floats by their exact hexadecimal form, mappings by sorted key, enums by class and
+    member. Unlike :func:`fingerprint` (the bytes of a pickle, which another definition
+    of a class unpickles without complaint), a process whose classes declare other fields
+    or members reads another digest (or fails to read one).
+
+    Parameters
+    ----------
+    obj : object
+        Made of dataclasses, numpy arrays and scalars, enums, mappings, tuples, lists,
+        strings, numbers and None.
+
+    Returns
+    -------
+    str
+        64 hexadecimal digits.
+
+    Raises
+    ------
+    TypeError
+        An object of another kind.
+    """
+    h = hashlib.sha256()
+    _feed(h, obj)
+    return h.hexdigest()
+
+
+@dataclass(frozen=True, eq=False)
+class _Stamped:
+    """A recipe as the client sends it: with its :func:`content_digest` and the client's
+    :func:`environment`, checked by the worker before it builds (:func:`_checked`)."""
+
+    recipe: Any
+    digest: str
+    env: tuple[tuple[str, str], ...]
+
+    @classmethod
+    def of(cls, recipe: Recipe[Any]) -> _Stamped:
+        return cls(recipe, content_digest(recipe), environment())
+
+
+def _check(stamped: _Stamped) -> None:
+    """Refuse a worker that would not compute what the client computes."""
+    mine = environment()
+    if mine != stamped.env:
+        theirs = dict(stamped.env)
+        diff = [
+            f"{name} {v} here, {theirs.get(name, 'absent')} in the client"
+            for name, v in mine
+            if theirs.get(name) != v
+        ] or ["another list of packages"]
+        raise WorkerMismatchError(
+            f"--scheduler: worker {socket.gethostname()} runs another environment than the "
+            f"client ({'; '.join(diff)}): its results could differ; install the same versions "
+            "on the workers",
+            WorkerMismatch.ENVIRONMENT,
+        )
+    try:
+        digest = content_digest(stamped.recipe)
+    except (TypeError, AttributeError) as exc:
+        digest = f"unreadable ({exc})"
+    if digest != stamped.digest:
+        raise WorkerMismatchError(
+            f"--scheduler: worker {socket.gethostname()} reads the spec and matrices sent to "
+            f"it as digest {digest[:16]}, the client wrote {stamped.digest[:16]}: another "
+            "definition of rnmpct's classes on the worker; install the same rnmpct there",
+            WorkerMismatch.RECIPE,
+        )
+
+
 @dataclass(frozen=True)
 class LocalExecutor:
     """Runs the pieces in this process, in ``threads`` threads when there is more than one
@@ -202,7 +361,7 @@ class LocalExecutor:
 # The objects a worker process built from recipes: a cache (each is a pure function of its
 # recipe's key), kept at module level because the tasks of a dask worker share nothing
 # else; at most two, the newest kept.
-_BUILT: dict[str, Any] = {}
+_BUILT: dict[tuple[str, str, tuple[tuple[str, str], ...]], Any] = {}
 _BUILT_MAX = 2
 
 # CasADi's symbolic layer is not thread-safe (see rnmpct_cli.sim.sweep): the pieces of one
@@ -211,10 +370,12 @@ _BUILT_MAX = 2
 _CASADI_LOCK = threading.Lock()
 
 
-def _built(recipe: Recipe[Any]) -> Any:
-    """The object of ``recipe`` in this process (built on first use)."""
-    key = recipe.key
+def _built(stamped: _Stamped) -> Any:
+    """The object of the stamped recipe in this process (checked and built on first use)."""
+    recipe = stamped.recipe
+    key = (recipe.key, stamped.digest, stamped.env)
     if key not in _BUILT:
+        _check(stamped)
         obj = recipe.build()
         while len(_BUILT) >= _BUILT_MAX:
             _BUILT.pop(next(iter(_BUILT)))
@@ -222,18 +383,20 @@ def _built(recipe: Recipe[Any]) -> Any:
     return _BUILT[key]
 
 
-def _run_piece(fn: Callable[[Any, A], R], recipe: Recipe[Any], item: A) -> R:
+def _run_piece(fn: Callable[[Any, A], R], stamped: _Stamped, item: A) -> R:
     """One piece on a worker: ``fn(recipe's object, item)``."""
     with _CASADI_LOCK:
-        return fn(_built(recipe), item)
+        return fn(_built(stamped), item)
 
 
 class DaskExecutor:
     """Runs the pieces as tasks of a dask.distributed cluster; gathered in submission order.
 
-    Each recipe is scattered to every worker once per executor; a worker builds its object
-    once per process (:class:`Recipe`). Make one with :func:`connect_scheduler` (or from a
-    ``dask.distributed.Client`` of your own, which it does not close).
+    Each recipe is scattered to every worker once per executor, with its
+    :func:`content_digest` and this process's :func:`environment`; a worker checks both
+    and builds its object once per process (:class:`Recipe`). Make one with
+    :func:`connect_scheduler` (or from a ``dask.distributed.Client`` of your own, which it
+    does not close).
 
     Parameters
     ----------
@@ -297,6 +460,12 @@ class DaskExecutor:
         -------
         list
             In the order of ``items``.
+
+        Raises
+        ------
+        WorkerMismatchError
+            A worker's environment or its reading of the recipe differs from this
+            process's.
         """
         if recipe is None:
             raise ValueError("DaskExecutor.map needs a recipe for the workers' object")
@@ -304,7 +473,8 @@ class DaskExecutor:
             return []
         key = recipe.key
         if key not in self._scattered:
-            self._scattered[key] = self.client.scatter(recipe, broadcast=True, hash=False)
+            stamped = _Stamped.of(recipe)
+            self._scattered[key] = self.client.scatter(stamped, broadcast=True, hash=False)
         rec = self._scattered[key]
         data = self.client.scatter(list(items), hash=False)  # not embedded in the task graph
         futs = [self.client.submit(_run_piece, fn, rec, it, pure=False) for it in data]
