@@ -45,8 +45,11 @@ names the first failing tape instruction on such a leaf (``failures``).
 
 from __future__ import annotations
 
+import functools
+import itertools
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -55,13 +58,14 @@ import numpy.typing as npt
 from scipy import optimize
 
 from ..design.pointwise import PointTape
+from ..executor import Executor, LocalExecutor, Recipe, fingerprint
 from .affine import AffineEvaluator
 from .bnb import Batch, Budget, Search, bisect, branch_and_bound
 from .guards import DomainGuards, EnclosureFailure, first_failure
 from .interval import IntervalEvaluator, IntervalResult
 from .rounding import mig
 
-__all__ = ["AbsSupBound", "certified_abs_sup"]
+__all__ = ["AbsSupBound", "AbsSupRecipe", "certified_abs_sup"]
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -213,6 +217,16 @@ class _Search:
         self.affine = False  # whether boxes the natural forms do not settle get affine forms
         scale = hi - lo
         self.scale = np.where(scale > 0.0, scale, 1.0)
+        self.executor: Executor = LocalExecutor()
+        self.recipe: Recipe[list[_Output]] | None = None
+
+    def run(
+        self,
+        fn: Callable[[list[_Output], list[_Part]], list[_Bounds]],
+        parts: list[tuple[int, FloatArray, FloatArray, FloatArray]],
+    ) -> list[_Bounds]:
+        """``fn`` of the boxes of ``parts`` on the executor (:func:`_spread`)."""
+        return _spread(self.executor, fn, self.outputs, self.recipe, parts, self.scale)
 
     # ---- lower bounds ---------------------------------------------------------------
 
@@ -231,118 +245,170 @@ class _Search:
 
     def prove_points(self, j: int, z: FloatArray) -> FloatArray:
         """Shape (n,): proven lower bounds of ``|g_j|`` at the points ``z`` (n, d)."""
-        res = self.outputs[j].value.evaluate_flat_detailed(z, z)
-        lb = mig(res.lo[:, 0], res.hi[:, 0])
-        return np.where(res.domain[:, 0], 0.0, lb)
+        return _prove_points(self.outputs[j], z)
 
     # ---- enclosures -------------------------------------------------------------------
 
-    def bound_items(
-        self, j: int, blo: FloatArray, bhi: FloatArray, sense: FloatArray
-    ) -> tuple[FloatArray, IntArray]:
-        """Bound ``sup s*g_j`` over boxes; also update the lower bound from points.
+    def take_natural(self, j: int, res: _Bounds) -> tuple[FloatArray, IntArray]:
+        """The bounds and split coordinates of :func:`_natural_piece` for output ``j``; its
+        centre points offered as lower bounds."""
+        bound, split_dim, c, proven = res
+        self.offer(j, c, proven)
+        return bound.copy(), split_dim.copy()
 
-        Parameters
-        ----------
-        j : int
-            Output (index into ``self.outputs``).
-        blo, bhi : numpy.ndarray
-            Shape (n, d): the boxes.
-        sense : numpy.ndarray
-            Shape (n,): +1 or -1.
+    def redo(self, j: int, bound: FloatArray) -> BoolArray:
+        """The boxes whose natural bound does not settle (they get affine forms, which keep
+        the dependency; each of their enclosures lies inside the natural one)."""
+        if not self.affine:
+            return np.zeros(bound.shape, dtype=bool)
+        return ~(bound <= self.threshold()[j])
+
+    def take_affine(
+        self, j: int, bound: FloatArray, split_dim: IntArray, redo: BoolArray, res: _Bounds
+    ) -> None:
+        """Fold the :func:`_affine_piece` of the boxes ``redo`` into ``bound`` and
+        ``split_dim`` (in place); its centre points offered as lower bounds."""
+        b2, s2, c, proven = res
+        self.offer(j, c, proven)
+        bound[redo] = np.minimum(bound[redo], b2)
+        split_dim[redo] = s2
+
+
+#: :func:`_bound` of some boxes of one output: bounds (n,), split coordinates (n,), the
+#: centre points (n, d) of the reduced boxes and their proven values ``|g_j| ≥`` (n,).
+_Bounds = tuple[FloatArray, IntArray, FloatArray, FloatArray]
+#: A piece of the boxes of one output: ``(j, lo, hi, sense, scale)``.
+_Part = tuple[int, FloatArray, FloatArray, FloatArray, FloatArray]
+
+
+def _natural_piece(outputs: list[_Output], parts: list[_Part]) -> list[_Bounds]:
+    """:func:`_bound` with the natural enclosures of ``[g_j; grad g_j]``, per part (a piece
+    for an executor)."""
+    out = []
+    for j, blo, bhi, sense, scale in parts:
+        o = outputs[j]
+        out.append(_bound(o, scale, blo, bhi, sense, o.with_grad.evaluate_flat_detailed(blo, bhi)))
+    return out
+
+
+def _affine_piece(outputs: list[_Output], parts: list[_Part]) -> list[_Bounds]:
+    """:func:`_bound` with the affine ∩ natural enclosures, per part (a piece for an
+    executor)."""
+    out = []
+    for j, blo, bhi, sense, scale in parts:
+        o = outputs[j]
+        out.append(_bound(o, scale, blo, bhi, sense, o.affine.evaluate_flat_detailed(blo, bhi)))
+    return out
+
+
+def _bound(
+    out: _Output,
+    scale: FloatArray,
+    blo: FloatArray,
+    bhi: FloatArray,
+    sense: FloatArray,
+    res: IntervalResult,
+) -> _Bounds:
+    """:meth:`_Search.bound_items` from the enclosures ``res`` of ``[g_j; grad g_j]`` on the
+    boxes (natural or affine), each box on its own; ``scale`` (d,) the widths of the
+    search's box."""
+    n = blo.shape[0]
+    pos = sense > 0.0
+    glo, ghi = res.lo[:, 0], res.hi[:, 0]
+    bad = res.domain[:, 0]
+    nat = np.where(pos, ghi, -glo)
+    nat = np.where(bad, _INF, nat)
+    dlo, dhi = res.lo[:, 1:], res.hi[:, 1:]
+    usable = (
+        out.smooth
+        & ~bad
+        & ~res.singular[:, 0]
+        & ~res.domain[:, 1:].any(axis=1)
+        & np.isfinite(dlo).all(axis=1)
+        & np.isfinite(dhi).all(axis=1)
+    )
+    # gradient of s*g
+    slo = np.where(pos[:, None], dlo, -dhi)
+    shi = np.where(pos[:, None], dhi, -dlo)
+    inc = usable[:, None] & (slo >= 0.0)
+    dec = usable[:, None] & (shi <= 0.0) & ~inc
+    rlo = np.where(inc, bhi, blo)
+    rhi = np.where(dec, blo, bhi)
+    c = np.clip(0.5 * (rlo + rhi), rlo, rhi)
+    res2 = out.value.evaluate_flat_detailed(np.vstack([rlo, c]), np.vstack([rhi, c]))
+    r_lo, r_hi = res2.lo[:n, 0], res2.hi[:n, 0]
+    p_lo, p_hi = res2.lo[n:, 0], res2.hi[n:, 0]
+    p_bad = res2.domain[n:, 0]
+    nat_r = np.where(pos, r_hi, -r_lo)
+    nat_r = np.where(res2.domain[:n, 0], _INF, nat_r)
+    with np.errstate(all="ignore"):
+        rad = np.nextafter(np.maximum(c - rlo, rhi - c), _INF)
+        mag = np.maximum(np.abs(dlo), np.abs(dhi))
+        corr = np.nextafter(np.sum(mag * rad, axis=1) * _MV_SLACK, _INF)
+        centre = np.where(pos, p_hi, -p_lo)
+        mv = np.nextafter(centre + corr, _INF)
+    mv = np.where(p_bad | ~np.isfinite(mv), _INF, mv)
+    tight = np.minimum(nat_r, mv)
+    bound = np.where(usable, np.minimum(nat, tight), nat)
+    bound = np.where(np.isnan(bound), _INF, bound)
+    # lower bounds from the centre points (proven: mig of a point enclosure)
+    proven = np.where(p_bad, 0.0, mig(p_lo, p_hi))
+    # where to split: only coordinates whose midpoint is strictly inside
+    width = bhi - blo
+    mid = 0.5 * (blo + bhi)
+    splittable = (mid > blo) & (mid < bhi)
+    score_grad = np.where(inc | dec | ~splittable, 0.0, mag * width)
+    score_grad = np.where(np.isfinite(score_grad), score_grad, 0.0)
+    score_rel = np.where(splittable, width / scale[None, :], -1.0)
+    has_grad = usable & (score_grad.max(axis=1, initial=0.0) > 0.0)
+    split_dim = np.where(
+        has_grad, np.argmax(score_grad, axis=1), np.argmax(score_rel, axis=1)
+    ).astype(np.intp)
+    # no usable gradient: bisect the coordinate that drives the first failing guard
+    need = ~has_grad & splittable.any(axis=1)
+    if need.any():
+        gd = out.guards.split_dims(blo[need], bhi[need], splittable[need])
+        split_dim[need] = np.where(gd >= 0, gd, split_dim[need])
+    # -1: the box cannot be bisected any more (floating-point resolution reached)
+    split_dim = np.where(splittable.any(axis=1), split_dim, -1)
+    return bound, split_dim, c, proven
+
+
+def _prove_points(out: _Output, z: FloatArray) -> FloatArray:
+    """Shape (n,): proven lower bounds of ``|g|`` at the points ``z`` (n, d)."""
+    res = out.value.evaluate_flat_detailed(z, z)
+    lb = mig(res.lo[:, 0], res.hi[:, 0])
+    return np.where(res.domain[:, 0], 0.0, lb)
+
+
+@dataclass(frozen=True, eq=False)
+class AbsSupRecipe:
+    """What a worker of a cluster needs for the pieces of :func:`certified_abs_sup` (a
+    :class:`~rnmpct_cli.executor.Recipe`): the per-output evaluators, built from the
+    function that ``fun`` builds.
+
+    Attributes
+    ----------
+    fun : Recipe
+        Builds the function ``g`` (a ``casadi.Function``) on the worker.
+    """
+
+    fun: Recipe[ca.Function]
+
+    @functools.cached_property
+    def key(self) -> str:
+        """Hash of the key of ``fun``."""
+        return fingerprint("abs_sup", self.fun.key)
+
+    def build(self) -> list[_Output]:
+        """The evaluators of the nonzero outputs of ``g``, in the order of the client's.
 
         Returns
         -------
-        bound : numpy.ndarray
-            Shape (n,): sound upper bound of ``s*g_j`` on each box (``inf`` if unknown).
-        split_dim : numpy.ndarray
-            Shape (n,): coordinate to bisect next, -1 if no coordinate can be bisected.
+        list of _Output
         """
-        out = self.outputs[j]
-        res = out.with_grad.evaluate_flat_detailed(blo, bhi)
-        bound, split_dim = self._bound(out, j, blo, bhi, sense, res)
-        # boxes the natural enclosures do not settle: again with affine forms, which keep
-        # the dependency (each of their enclosures lies inside the natural one)
-        redo = ~(bound <= self.threshold()[j])
-        if self.affine and redo.any():
-            aff = out.affine.evaluate_flat_detailed(blo[redo], bhi[redo])
-            b2, s2 = self._bound(out, j, blo[redo], bhi[redo], sense[redo], aff)
-            bound[redo] = np.minimum(bound[redo], b2)
-            split_dim[redo] = s2
-        return bound, split_dim
-
-    def _bound(
-        self,
-        out: _Output,
-        j: int,
-        blo: FloatArray,
-        bhi: FloatArray,
-        sense: FloatArray,
-        res: IntervalResult,
-    ) -> tuple[FloatArray, IntArray]:
-        """:meth:`bound_items` from the enclosures ``res`` of ``[g_j; grad g_j]`` on the
-        boxes (natural or affine)."""
-        n = blo.shape[0]
-        pos = sense > 0.0
-        glo, ghi = res.lo[:, 0], res.hi[:, 0]
-        bad = res.domain[:, 0]
-        nat = np.where(pos, ghi, -glo)
-        nat = np.where(bad, _INF, nat)
-        dlo, dhi = res.lo[:, 1:], res.hi[:, 1:]
-        usable = (
-            out.smooth
-            & ~bad
-            & ~res.singular[:, 0]
-            & ~res.domain[:, 1:].any(axis=1)
-            & np.isfinite(dlo).all(axis=1)
-            & np.isfinite(dhi).all(axis=1)
-        )
-        # gradient of s*g
-        slo = np.where(pos[:, None], dlo, -dhi)
-        shi = np.where(pos[:, None], dhi, -dlo)
-        inc = usable[:, None] & (slo >= 0.0)
-        dec = usable[:, None] & (shi <= 0.0) & ~inc
-        rlo = np.where(inc, bhi, blo)
-        rhi = np.where(dec, blo, bhi)
-        c = np.clip(0.5 * (rlo + rhi), rlo, rhi)
-        res2 = out.value.evaluate_flat_detailed(np.vstack([rlo, c]), np.vstack([rhi, c]))
-        r_lo, r_hi = res2.lo[:n, 0], res2.hi[:n, 0]
-        p_lo, p_hi = res2.lo[n:, 0], res2.hi[n:, 0]
-        p_bad = res2.domain[n:, 0]
-        nat_r = np.where(pos, r_hi, -r_lo)
-        nat_r = np.where(res2.domain[:n, 0], _INF, nat_r)
-        with np.errstate(all="ignore"):
-            rad = np.nextafter(np.maximum(c - rlo, rhi - c), _INF)
-            mag = np.maximum(np.abs(dlo), np.abs(dhi))
-            corr = np.nextafter(np.sum(mag * rad, axis=1) * _MV_SLACK, _INF)
-            centre = np.where(pos, p_hi, -p_lo)
-            mv = np.nextafter(centre + corr, _INF)
-        mv = np.where(p_bad | ~np.isfinite(mv), _INF, mv)
-        tight = np.minimum(nat_r, mv)
-        bound = np.where(usable, np.minimum(nat, tight), nat)
-        bound = np.where(np.isnan(bound), _INF, bound)
-        # lower bounds from the centre points (proven: mig of a point enclosure)
-        proven = np.where(p_bad, 0.0, mig(p_lo, p_hi))
-        self.offer(j, c, proven)
-        # where to split: only coordinates whose midpoint is strictly inside
-        width = bhi - blo
-        mid = 0.5 * (blo + bhi)
-        splittable = (mid > blo) & (mid < bhi)
-        score_grad = np.where(inc | dec | ~splittable, 0.0, mag * width)
-        score_grad = np.where(np.isfinite(score_grad), score_grad, 0.0)
-        score_rel = np.where(splittable, width / self.scale[None, :], -1.0)
-        has_grad = usable & (score_grad.max(axis=1, initial=0.0) > 0.0)
-        split_dim = np.where(
-            has_grad, np.argmax(score_grad, axis=1), np.argmax(score_rel, axis=1)
-        ).astype(np.intp)
-        # no usable gradient: bisect the coordinate that drives the first failing guard
-        need = ~has_grad & splittable.any(axis=1)
-        if need.any():
-            gd = out.guards.split_dims(blo[need], bhi[need], splittable[need])
-            split_dim[need] = np.where(gd >= 0, gd, split_dim[need])
-        # -1: the box cannot be bisected any more (floating-point resolution reached)
-        split_dim = np.where(splittable.any(axis=1), split_dim, -1)
-        return bound, split_dim
+        f = _as_sx(self.fun.build())
+        return _build_outputs(f, int(f.nnz_in(0)))[0]
 
 
 def _build_outputs(fun: ca.Function, d: int) -> tuple[list[_Output], list[int], int, ca.SX]:
@@ -416,10 +482,14 @@ def _sample_phase(
     return starts
 
 
-def _local_max(search: _Search, j: int, starts: FloatArray, maxiter: int = 200) -> None:
-    """L-BFGS-B maximisation of ``|g_j|`` from the given start points."""
-    out = search.outputs[j]
-    bounds = list(zip(search.lo.tolist(), search.hi.tolist(), strict=True))
+def _local_piece(
+    outputs: list[_Output], item: tuple[int, FloatArray, FloatArray, FloatArray, int]
+) -> tuple[FloatArray, FloatArray]:
+    """L-BFGS-B maximisations of ``|g_j|`` from the start points (S, d) in the box: the
+    points found (F, d) and their proven values ``|g_j| ≥`` (F,) (a piece for an executor)."""
+    j, starts, lo, hi, maxiter = item
+    out = outputs[j]
+    bounds = list(zip(lo.tolist(), hi.tolist(), strict=True))
     found = []
     for z0 in starts:
         v0 = float(out.num(z0)[0])
@@ -438,10 +508,21 @@ def _local_max(search: _Search, j: int, starts: FloatArray, maxiter: int = 200) 
         except (ValueError, RuntimeError, FloatingPointError):  # pragma: no cover
             continue
         if np.all(np.isfinite(r.x)):
-            found.append(np.clip(r.x, search.lo, search.hi))
-    if found:
-        zz = np.array(found)
-        search.offer(j, zz, search.prove_points(j, zz))
+            found.append(np.clip(r.x, lo, hi))
+    if not found:
+        return np.zeros((0, lo.size)), np.zeros(0)
+    zz = np.array(found)
+    return zz, _prove_points(out, zz)
+
+
+def _local_max(search: _Search, starts: list[FloatArray], maxiter: int = 200) -> None:
+    """:func:`_local_piece` of every output (one task each on a remote executor), the
+    points found offered in the order of the outputs."""
+    items = [(j, st, search.lo, search.hi, maxiter) for j, st in enumerate(starts)]
+    res = search.executor.map(_local_piece, search.outputs, search.recipe, items)
+    for j, (zz, proven) in enumerate(res):
+        if zz.shape[0]:
+            search.offer(j, zz, proven)
 
 
 def certified_abs_sup(
@@ -454,6 +535,8 @@ def certified_abs_sup(
     max_boxes: int = 2_000_000,
     n_samples: int = 100_000,
     seed: int = 0,
+    executor: Executor | None = None,
+    recipe: Recipe[ca.Function] | None = None,
 ) -> AbsSupBound:
     """Certified upper and lower bounds of ``sup_{lo <= z <= hi} |g_k(z)|`` for all ``k``.
 
@@ -479,6 +562,15 @@ def certified_abs_sup(
         Uniform random points used for the initial lower bounds.
     seed : int
         Seed of the random sampling.
+    executor : Executor, optional
+        Where the local maximisations (one piece per output) and the enclosures of each
+        round (in pieces of boxes) run (:mod:`rnmpct_cli.executor`; default: in this
+        process). The lower bounds, the settling and the choice of the boxes to bisect
+        stay here, in the same order, so the result is the same bit for bit (only
+        ``seconds`` differs).
+    recipe : Recipe, optional
+        Builds ``fun`` on a worker (needed with a remote ``executor``; e.g.
+        :class:`~rnmpct_cli.design.lipschitz.BlocksRecipe`).
 
     Returns
     -------
@@ -488,7 +580,8 @@ def certified_abs_sup(
     Raises
     ------
     ValueError
-        If the box is malformed or ``fun`` does not have one dense input / one output.
+        If the box is malformed or ``fun`` does not have one dense input / one output, or
+        a remote ``executor`` comes without ``recipe``.
     UnsupportedOperationError
         If ``fun`` contains an operation without interval rule.
     """
@@ -513,13 +606,16 @@ def certified_abs_sup(
     outputs, zero_k, k_total, zsym = _build_outputs(fun, d)
     m = len(outputs)
     search = _Search(outputs, lo_a, hi_a, rtol, atol)
+    if executor is not None and executor.remote:
+        if recipe is None:
+            raise ValueError("certified_abs_sup: a remote executor needs the recipe of fun")
+        search.executor, search.recipe = executor, AbsSupRecipe(recipe)
     rng = np.random.default_rng(seed)
 
     if m:
         fun_active = ca.Function("g_active", [zsym], [ca.vertcat(*[o.expr for o in outputs])])
         starts = _sample_phase(search, fun_active, n_samples, rng)
-        for j in range(m):
-            _local_max(search, j, starts[j])
+        _local_max(search, starts)
 
     # natural forms first (cheap); the outputs they leave unsettled within a tenth of the
     # budget (at most 500 boxes per root item) are searched again, with affine forms on
@@ -650,17 +746,79 @@ def _branch_and_bound(search: _Search, budget: Budget, active: IntArray) -> tupl
 def _evaluate(
     search: _Search, blo: FloatArray, bhi: FloatArray, k: IntArray, s: FloatArray
 ) -> tuple[FloatArray, IntArray]:
-    """Bounds and split coordinates of items (n,) grouped by output."""
+    """Bounds and split coordinates of items (n,) grouped by output: the natural enclosures
+    of every group, their centre points offered; then the affine ones of the boxes they do
+    not settle (:meth:`_Search.redo`), their centre points offered. With a remote executor
+    both batches run in pieces on its workers; the offers and the choice of the boxes to
+    redo stay here, output by output in the same order, so the result is the same."""
     n = k.size
     u = np.empty(n)
     dim = np.zeros(n, dtype=np.intp)
     order = np.argsort(k, kind="stable")
     ks = k[order]
     cuts = np.flatnonzero(np.diff(ks)) + 1
-    for grp in np.split(order, cuts):
-        if grp.size == 0:
-            continue
-        j = int(k[grp[0]])
-        u[grp], dim[grp] = search.bound_items(j, blo[grp], bhi[grp], s[grp])
+    groups = [g for g in np.split(order, cuts) if g.size]
+    js = [int(k[g[0]]) for g in groups]
+    nat = search.run(
+        _natural_piece, [(j, blo[g], bhi[g], s[g]) for j, g in zip(js, groups, strict=True)]
+    )
+    done = []
+    for j, res in zip(js, nat, strict=True):
+        b, d = search.take_natural(j, res)
+        done.append((j, b, d, search.redo(j, b)))
+    todo = [(j, g, b, d, r) for (j, b, d, r), g in zip(done, groups, strict=True) if r.any()]
+    parts = [(j, blo[g][r], bhi[g][r], s[g][r]) for j, g, _, _, r in todo]
+    for (j, _, b, d, r), res in zip(todo, search.run(_affine_piece, parts), strict=True):
+        search.take_affine(j, b, d, r, res)
+    for g, (_, b, d, _) in zip(groups, done, strict=True):
+        u[g], dim[g] = b, d
     search.n_boxes += n
     return u, dim
+
+
+def _spread(
+    executor: Executor,
+    fn: Callable[[list[_Output], list[_Part]], list[_Bounds]],
+    outputs: list[_Output],
+    recipe: Recipe[list[_Output]] | None,
+    parts: list[tuple[int, FloatArray, FloatArray, FloatArray]],
+    scale: FloatArray,
+) -> list[_Bounds]:
+    """``fn`` of the boxes of ``parts`` (``(j, lo, hi, sense)``), one result per part: in
+    this process as one call, on a remote executor in ``executor.pieces`` spans of the
+    boxes of all parts in order (a span may hold the end of one part and the start of the
+    next), put back together per part. Each box is bounded on its own (:func:`_bound`), so
+    the results do not depend on the spans."""
+    if not parts:
+        return []
+    if not executor.remote:
+        return fn(outputs, [(j, lo, hi, se, scale) for j, lo, hi, se in parts])
+    sizes = np.array([p[1].shape[0] for p in parts])
+    starts = np.concatenate([[0], np.cumsum(sizes)])
+    total = int(starts[-1])
+    cuts = np.linspace(0, total, executor.pieces(total) + 1).astype(int)
+    owners: list[list[int]] = []
+    pieces: list[list[_Part]] = []
+    for a, b in itertools.pairwise(int(c) for c in cuts):
+        own, sub = [], []
+        for i, (j, lo, hi, se) in enumerate(parts):
+            s0, s1 = max(a, int(starts[i])), min(b, int(starts[i + 1]))
+            if s0 < s1:
+                r0, r1 = s0 - int(starts[i]), s1 - int(starts[i])
+                own.append(i)
+                sub.append((j, lo[r0:r1], hi[r0:r1], se[r0:r1], scale))
+        owners.append(own)
+        pieces.append(sub)
+    got: list[list[_Bounds]] = [[] for _ in parts]
+    for own, res in zip(owners, executor.map(fn, outputs, recipe, pieces), strict=True):
+        for i, r in zip(own, res, strict=True):
+            got[i].append(r)
+    return [
+        (
+            np.concatenate([r[0] for r in rs]),
+            np.concatenate([r[1] for r in rs]),
+            np.concatenate([r[2] for r in rs]),
+            np.concatenate([r[3] for r in rs]),
+        )
+        for rs in got
+    ]

@@ -310,6 +310,38 @@ class LipschitzRecipe:
         return _Sampler(jacobian_blocks(build_plant(self.spec), self.K)[0])
 
 
+@dataclass(frozen=True, eq=False)
+class BlocksRecipe:
+    """What a worker of a cluster needs for the certified Lipschitz tables (a
+    :class:`~rnmpct_cli.executor.Recipe` of the function of :func:`jacobian_blocks`, for
+    :func:`~rnmpct_cli.certify.certified_abs_sup`): the plant is built anew from the spec.
+
+    Attributes
+    ----------
+    spec : PlantSpec
+        The plant spec (``build_plant(spec)``).
+    K : numpy.ndarray
+        Shape (m, n): the gain of ``u = K x + c``.
+    """
+
+    spec: PlantSpec
+    K: np.ndarray
+
+    @functools.cached_property
+    def key(self) -> str:
+        """Hash of the spec and K."""
+        return fingerprint("lipschitz blocks", self.spec, self.K)
+
+    def build(self) -> ca.Function:
+        """The function of :func:`jacobian_blocks` for ``build_plant(spec)`` and K.
+
+        Returns
+        -------
+        casadi.Function
+        """
+        return jacobian_blocks(build_plant(self.spec), self.K)[0]
+
+
 @dataclass(frozen=True)
 class _SpanMaxima:
     """Per output (K_out,) of a span of the sample points: the largest ``|g_k|``, its first
@@ -508,10 +540,11 @@ def compute_lipschitz(
     method : str or None
         ``"sampled"`` or ``"certified"``; None: ``opts.method``.
     executor : Executor, optional
-        Where the sample points are evaluated and the local searches run
-        (:mod:`rnmpct_cli.executor`; default: in this process). A remote one (a dask
-        cluster) builds the plant from ``plant.spec`` on its workers; the tables are the
-        same (only ``seconds`` differs).
+        Where the sample points are evaluated and the local searches run, and for
+        ``certified`` the local searches and the enclosures of each round of its branch
+        and bound (:mod:`rnmpct_cli.executor`; default: in this process). A remote one (a
+        dask cluster) builds the plant from ``plant.spec`` on its workers; the tables are
+        the same (only ``seconds`` differs).
 
     Returns
     -------
@@ -538,6 +571,8 @@ def compute_lipschitz(
             hi,
             rtol=opts.margin if opts.margin > 0 else 0.01,
             max_boxes=opts.max_boxes,
+            executor=executor,
+            recipe=BlocksRecipe(plant.spec, np.asarray(K, dtype=float)),
         )
         upper = entry_table(res.upper, n)
         lower = np.maximum(lower, entry_table(res.lower, n))
