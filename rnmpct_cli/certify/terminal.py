@@ -521,12 +521,13 @@ def certify_terminal(
         Force the y-box certificate alone (``YBOX``) or allow the directional fallback
         whatever the dimensions (``DIRECTIONAL``); ``None``: the rule above.
     executor : Executor, optional
-        Where the directional branch and bound bounds its boxes (:mod:`rnmpct_cli.executor`;
-        default: in this process). A remote one (a dask cluster) gets each round's boxes
-        in pieces, its workers building the functions from ``design.gain`` and
-        ``design.spec`` (so ``functions`` must be those of the design, as built by
-        :meth:`TerminalFunctions.for_design` from ``build_plant(design.spec)``); the
-        certificate is the same (only ``seconds`` differs).
+        Where the y-box search and the directional branch and bound bound their boxes
+        (:mod:`rnmpct_cli.executor`; default: in this process). A remote one (a dask
+        cluster) gets each round's boxes in pieces, its workers building the functions
+        from ``design.gain`` and ``design.spec`` (so ``functions`` must be those of the
+        design, as built by :meth:`TerminalFunctions.for_design` from
+        ``build_plant(design.spec)``); the certificate is the same (only ``seconds``
+        differs).
 
     Returns
     -------
@@ -549,8 +550,20 @@ def certify_terminal(
         fallback = directional_affordable(n, p)
     else:
         fallback = method is TerminalMethod.DIRECTIONAL
+    # a remote executor rebuilds closed-form ingredients from the spec; the Krawczyk
+    # ingredients keep their solves here, so their searches stay in this process
+    remote = executor is not None and executor.remote and isinstance(fns, TerminalFunctions)
+    ex = executor if remote else None
+    recipe = TerminalRecipe.for_design(design) if remote else None
     yb = ybox_search(
-        fns, poly, s, kappa2, (linear.box_lo, linear.box_hi), bisect_boxes=not fallback
+        fns,
+        poly,
+        s,
+        kappa2,
+        (linear.box_lo, linear.box_hi),
+        bisect_boxes=not fallback,
+        executor=ex,
+        recipe=recipe,
     )
     ymem = ybox_memory_bytes(n, p, fns.m)
     if not fallback or yb.open_lo.shape[0] == 0:
@@ -568,14 +581,8 @@ def certify_terminal(
         r_eff,
         Budget(budget),
         y_boxes=(yb.open_lo, yb.open_hi),
-        # a remote executor rebuilds closed-form ingredients from the spec; the Krawczyk
-        # ingredients keep their solves here, so their search stays in this process
-        executor=executor if isinstance(fns, TerminalFunctions) else None,
-        recipe=(
-            TerminalRecipe.for_design(design)
-            if executor is not None and isinstance(fns, TerminalFunctions)
-            else None
-        ),
+        executor=ex,
+        recipe=recipe,
     )
     ub_c = max(res.value.worst_c, yb.worst_c_ok)
     m_d, refuted = min(res.value.worst_d, yb.worst_d_ok), res.value.refuted

@@ -51,10 +51,12 @@ keeps ``O(p)`` numbers per box (:func:`ybox_memory_bytes`).
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+import itertools
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
+from ..executor import Executor, Recipe
 from ..sets.ellipsoid import support_widths
 from ..sets.polytope import Polytope
 from .bnb import (
@@ -67,7 +69,7 @@ from .bnb import (
     branch_and_bound,
     outside_polytope,
 )
-from .functions import YBoxData
+from .functions import TerminalFunctions, YBoxData
 from .implicit import TerminalIngredients
 from .rounding import (
     INF,
@@ -735,6 +737,69 @@ class _YItem(Batch):
     open_d: BoolArray
 
 
+@dataclass(frozen=True, eq=False)
+class _YSpan:
+    """One piece of a round of :func:`ybox_search` for an executor: y-boxes (N, p) and the
+    level's scalars (its ingredients are the executor's object)."""
+
+    lo: FloatArray
+    hi: FloatArray
+    s: float
+    kappa2: float
+    scale: FloatArray  # (p,) widths of the bounding box of Y_t
+    bisect_boxes: bool
+
+
+def _ybox_piece(fns: TerminalIngredients, sp: _YSpan) -> _YItem:
+    """The bounded y-boxes of one :class:`_YSpan`, each box on its own (the ``bound`` of
+    :func:`ybox_search`)."""
+    thr_c = sp.kappa2 * (1.0 - REL_SAFETY)
+    c, d = ybox_bounds(fns, sp.lo, sp.hi, sp.s, sp.kappa2)
+    width = (sp.hi - sp.lo) / sp.scale
+    can_split = (width.max(axis=1) > 1e-9) & (0.5 * (sp.lo + sp.hi) > sp.lo).any(axis=1)
+    if not sp.bisect_boxes:
+        can_split = np.zeros(c.shape, dtype=bool)
+    fail_c, fail_d = c > thr_c, d < REL_SAFETY
+    # a failing box whose centre point fails too is left open (y-bisection cannot
+    # settle it); the other failing boxes are bounded once more with finer pieces
+    cen_c, cen_d = np.zeros_like(fail_c), np.zeros_like(fail_d)
+    bad = (fail_c | fail_d) & can_split
+    if bad.any():
+        yc = 0.5 * (sp.lo[bad] + sp.hi[bad])
+        cc, dc = ybox_bounds(fns, yc, yc, sp.s, sp.kappa2)
+        cen_c[bad], cen_d[bad] = fail_c[bad] & (cc > thr_c), fail_d[bad] & (dc < REL_SAFETY)
+    near = (c <= sp.kappa2 * (1.0 + FINE_GAP)) & (d >= -FINE_GAP * sp.kappa2)
+    again = ((fail_c & ~cen_c) | (fail_d & ~cen_d)) & near
+    if again.any():  # both bounds are sound: each box keeps the better
+        c2, d2 = ybox_bounds(fns, sp.lo[again], sp.hi[again], sp.s, sp.kappa2, FINE_SEGMENTS)
+        c[again], d[again] = np.minimum(c[again], c2), np.maximum(d[again], d2)
+    ok_c, ok_d = c <= thr_c, d >= REL_SAFETY
+    ok = ok_c & ok_d
+    open_c = ~ok_c & (~can_split | cen_c)
+    open_d = ~ok_d & (~can_split | cen_d)
+    return _YItem(sp.lo, sp.hi, c, d, ok, open_c | open_d, open_c, open_d)
+
+
+def _ybox_round(
+    fns: TerminalIngredients,
+    sp: _YSpan,
+    executor: Executor | None,
+    recipe: Recipe[TerminalFunctions] | None,
+) -> _YItem:
+    """:func:`_ybox_piece` of the boxes of ``sp``: here as one piece, or on a remote
+    ``executor`` in ``executor.pieces(N)`` spans, put back in order (each box is bounded on
+    its own, so the result does not depend on the spans)."""
+    if executor is None or not executor.remote:
+        return _ybox_piece(fns, sp)
+    N = sp.lo.shape[0]
+    cuts = np.linspace(0, N, executor.pieces(N) + 1).astype(int)
+    spans = [
+        replace(sp, lo=sp.lo[a:b], hi=sp.hi[a:b]) for a, b in itertools.pairwise(cuts) if b > a
+    ]
+    res = executor.map(_ybox_piece, fns, recipe, spans)
+    return _YItem(*(np.concatenate([getattr(r, f.name) for r in res]) for f in fields(_YItem)))
+
+
 @dataclass(frozen=True)
 class YBoxResult:
     """What a y-box search gives.
@@ -788,6 +853,8 @@ def ybox_search(
     *,
     max_boxes: int = YBOX_MAX_BOXES,
     bisect_boxes: bool = True,
+    executor: Executor | None = None,
+    recipe: Recipe[TerminalFunctions] | None = None,
 ) -> YBoxResult:
     """Branch and bound of the y-box bounds at one level (``s = √ρ_Ω``, ``κ² = ρ/ρ_Ω``).
 
@@ -814,41 +881,27 @@ def ybox_search(
     bisect_boxes : bool
         Bisect failing boxes; ``False``: bound the start boxes only (their failing ones
         are left open).
+    executor : Executor, optional
+        Where each round's boxes are bounded (:mod:`rnmpct_cli.executor`; default: in
+        this process); every decision stays here, so the result is the same bit for bit.
+    recipe : Recipe, optional
+        Builds ``fns`` on a worker (needed with a remote ``executor``; closed-form
+        ingredients only, :class:`~.functions.TerminalRecipe`).
 
     Returns
     -------
     YBoxResult
     """
+    if executor is not None and executor.remote and recipe is None:
+        raise ValueError("ybox_search: a remote executor needs the recipe of the ingredients")
     p = fns.p
-    thr_c = kappa2 * (1.0 - REL_SAFETY)
     V = poly.vertices
     scale = np.maximum(V.max(axis=0) - V.min(axis=0), 1e-300)
 
     def bound(bx: Boxes) -> _YItem:
-        c, d = ybox_bounds(fns, bx.lo, bx.hi, s, kappa2)
-        width = (bx.hi - bx.lo) / scale
-        can_split = (width.max(axis=1) > 1e-9) & (0.5 * (bx.lo + bx.hi) > bx.lo).any(axis=1)
-        if not bisect_boxes:
-            can_split = np.zeros(c.shape, dtype=bool)
-        fail_c, fail_d = c > thr_c, d < REL_SAFETY
-        # a failing box whose centre point fails too is left open (y-bisection cannot
-        # settle it); the other failing boxes are bounded once more with finer pieces
-        cen_c, cen_d = np.zeros_like(fail_c), np.zeros_like(fail_d)
-        bad = (fail_c | fail_d) & can_split
-        if bad.any():
-            yc = 0.5 * (bx.lo[bad] + bx.hi[bad])
-            cc, dc = ybox_bounds(fns, yc, yc, s, kappa2)
-            cen_c[bad], cen_d[bad] = fail_c[bad] & (cc > thr_c), fail_d[bad] & (dc < REL_SAFETY)
-        near = (c <= kappa2 * (1.0 + FINE_GAP)) & (d >= -FINE_GAP * kappa2)
-        again = ((fail_c & ~cen_c) | (fail_d & ~cen_d)) & near
-        if again.any():  # both bounds are sound: each box keeps the better
-            c2, d2 = ybox_bounds(fns, bx.lo[again], bx.hi[again], s, kappa2, FINE_SEGMENTS)
-            c[again], d[again] = np.minimum(c[again], c2), np.maximum(d[again], d2)
-        ok_c, ok_d = c <= thr_c, d >= REL_SAFETY
-        ok = ok_c & ok_d
-        open_c = ~ok_c & (~can_split | cen_c)
-        open_d = ~ok_d & (~can_split | cen_d)
-        return _YItem(bx.lo, bx.hi, c, d, ok, open_c | open_d, open_c, open_d)
+        return _ybox_round(
+            fns, _YSpan(bx.lo, bx.hi, s, kappa2, scale, bisect_boxes), executor, recipe
+        )
 
     def stop(it: _YItem) -> bool:
         # neither condition can be certified any more: bisecting the rest is of no use
