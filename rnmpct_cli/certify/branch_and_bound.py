@@ -77,6 +77,13 @@ _MAX_BATCH = 16384  # items split per iteration (2x as many children evaluated)
 _MAX_VERTICES = 4096
 _NATURAL_SHARE = 10  # the natural-forms search gets at most 1/10 of the box budget
 _NATURAL_PER_ROOT = 500  # and at most this many boxes per root item
+#: What a piece costs, in natural enclosures of one box, when a remote executor chooses how
+#: many pieces to cut (:meth:`~rnmpct_cli.executor.Executor.pieces`) and where: ``(per box,
+#: per output)``. The natural forms run compiled tapes (about 0.05 ms a box on the
+#: fermenter); the affine forms interpret the tape in Python, about 0.16 s an output and
+#: call whatever the boxes, then 0.5 ms a box (measured under load). Never changes a result.
+_NATURAL_COST = (1, 0)
+_AFFINE_COST = (10, 3000)
 
 
 def _readonly(a: npt.NDArray[np.generic]) -> npt.NDArray[np.generic]:
@@ -224,9 +231,10 @@ class _Search:
         self,
         fn: Callable[[list[_Output], list[_Part]], list[_Bounds]],
         parts: list[tuple[int, FloatArray, FloatArray, FloatArray]],
+        cost: tuple[int, int],
     ) -> list[_Bounds]:
         """``fn`` of the boxes of ``parts`` on the executor (:func:`_spread`)."""
-        return _spread(self.executor, fn, self.outputs, self.recipe, parts, self.scale)
+        return _spread(self.executor, fn, self.outputs, self.recipe, parts, self.scale, cost)
 
     # ---- lower bounds ---------------------------------------------------------------
 
@@ -759,16 +767,16 @@ def _evaluate(
     cuts = np.flatnonzero(np.diff(ks)) + 1
     groups = [g for g in np.split(order, cuts) if g.size]
     js = [int(k[g[0]]) for g in groups]
-    nat = search.run(
-        _natural_piece, [(j, blo[g], bhi[g], s[g]) for j, g in zip(js, groups, strict=True)]
-    )
+    parts = [(j, blo[g], bhi[g], s[g]) for j, g in zip(js, groups, strict=True)]
+    nat = search.run(_natural_piece, parts, _NATURAL_COST)
     done = []
     for j, res in zip(js, nat, strict=True):
         b, d = search.take_natural(j, res)
         done.append((j, b, d, search.redo(j, b)))
     todo = [(j, g, b, d, r) for (j, b, d, r), g in zip(done, groups, strict=True) if r.any()]
     parts = [(j, blo[g][r], bhi[g][r], s[g][r]) for j, g, _, _, r in todo]
-    for (j, _, b, d, r), res in zip(todo, search.run(_affine_piece, parts), strict=True):
+    aff = search.run(_affine_piece, parts, _AFFINE_COST)
+    for (j, _, b, d, r), res in zip(todo, aff, strict=True):
         search.take_affine(j, b, d, r, res)
     for g, (_, b, d, _) in zip(groups, done, strict=True):
         u[g], dim[g] = b, d
@@ -783,12 +791,14 @@ def _spread(
     recipe: Recipe[list[_Output]] | None,
     parts: list[tuple[int, FloatArray, FloatArray, FloatArray]],
     scale: FloatArray,
+    cost: tuple[int, int] = _NATURAL_COST,
 ) -> list[_Bounds]:
     """``fn`` of the boxes of ``parts`` (``(j, lo, hi, sense)``), one result per part: in
     this process as one call, on a remote executor in ``executor.pieces`` spans of the
     boxes of all parts in order (a span may hold the end of one part and the start of the
-    next), put back together per part. Each box is bounded on its own (:func:`_bound`), so
-    the results do not depend on the spans."""
+    next), put back together per part. The spans carry equal shares of the cost
+    (``cost = (per box, per part)`` in items of the executor's :meth:`pieces`). Each box is
+    bounded on its own (:func:`_bound`), so the results do not depend on the spans."""
     if not parts:
         return []
     if not executor.remote:
@@ -796,7 +806,14 @@ def _spread(
     sizes = np.array([p[1].shape[0] for p in parts])
     starts = np.concatenate([[0], np.cumsum(sizes)])
     total = int(starts[-1])
-    cuts = np.linspace(0, total, executor.pieces(total) + 1).astype(int)
+    # the cost of the rows in order: each box its share, the first row of a part also the
+    # part's; cut where the cumulated cost passes equal shares
+    row_cost = np.full(total, float(cost[0]))
+    row_cost[starts[:-1][sizes > 0]] += cost[1]
+    cum = np.cumsum(row_cost)
+    n_pieces = max(1, min(total, executor.pieces(int(cum[-1]))))
+    inner = np.searchsorted(cum, cum[-1] * np.arange(1, n_pieces) / n_pieces, side="left")
+    cuts = np.unique(np.concatenate([[0], inner, [total]]).clip(0, total))
     owners: list[list[int]] = []
     pieces: list[list[_Part]] = []
     for a, b in itertools.pairwise(int(c) for c in cuts):

@@ -737,6 +737,13 @@ class _YItem(Batch):
     open_d: BoolArray
 
 
+#: What a y-box costs, in items of :data:`~rnmpct_cli.executor.MIN_PIECE`, when a remote
+#: executor chooses how many pieces to cut: about 10 ms a y-box on the four-tank (measured
+#: under load), some hundred times the natural enclosure of one entry over a box (0.05 ms),
+#: so a piece holds ten y-boxes or more. Never changes a result.
+_YBOX_COST = 100
+
+
 @dataclass(frozen=True, eq=False)
 class _YSpan:
     """One piece of a round of :func:`ybox_search` for an executor: y-boxes (N, p) and the
@@ -787,12 +794,13 @@ def _ybox_round(
     recipe: Recipe[TerminalFunctions] | None,
 ) -> _YItem:
     """:func:`_ybox_piece` of the boxes of ``sp``: here as one piece, or on a remote
-    ``executor`` in ``executor.pieces(N)`` spans, put back in order (each box is bounded on
-    its own, so the result does not depend on the spans)."""
+    ``executor`` in ``executor.pieces(N · _YBOX_COST)`` spans (at most N), put back in
+    order (each box is bounded on its own, so the result does not depend on the spans)."""
     if executor is None or not executor.remote:
         return _ybox_piece(fns, sp)
     N = sp.lo.shape[0]
-    cuts = np.linspace(0, N, executor.pieces(N) + 1).astype(int)
+    n_pieces = max(1, min(N, executor.pieces(N * _YBOX_COST)))
+    cuts = np.linspace(0, N, n_pieces + 1).astype(int)
     spans = [
         replace(sp, lo=sp.lo[a:b], hi=sp.hi[a:b]) for a, b in itertools.pairwise(cuts) if b > a
     ]
