@@ -93,6 +93,10 @@ class DesignFailure(Enum):
     design."""
     CHECKS_FAILED = "checks_failed"
     """Every step succeeded but a check of the finished design failed."""
+    NOT_CERTIFIED = "not_certified"
+    """Every step and check succeeded, but the certified y-box bounds of Assumption 7.5 and
+    eq. (rnmpct_lyap_ineq) fail at every level of the certified scan (a check made only when
+    the directional certificate is not affordable, :mod:`rnmpct_cli.design.certified`)."""
 
     @property
     def is_lmi(self) -> bool:

@@ -10,6 +10,7 @@ design from given tables, :func:`diagnose` turns a failed design into advice,
 """
 
 from .capacity import Capacity, ScaleTrial, perturbation_capacity, scaled_spec
+from .certified import CertifiedLevel, CertifiedOutcome, scan_levels
 from .diagnostics import Diagnosis, diagnose, invariance_root, zeta_eff, zeta_threshold
 from .explain import (
     explain_empty_tubes,
@@ -41,6 +42,7 @@ from .level import (
 )
 from .lipschitz import compute_lipschitz, domain_box, entry_table, eval_chunks, jacobian_blocks
 from .pipeline import (
+    CERTIFIED_CHECK,
     INVARIANCE_CHECK,
     Attempt,
     design_all,
@@ -69,11 +71,14 @@ from .types import (
 )
 
 __all__ = [
+    "CERTIFIED_CHECK",
     "INVARIANCE_CHECK",
     "LMI_RTOL",
     "SUPPORT_MARGIN",
     "Attempt",
     "Capacity",
+    "CertifiedLevel",
+    "CertifiedOutcome",
     "Design",
     "Diagnosis",
     "GainDesign",
@@ -118,6 +123,7 @@ __all__ = [
     "plant_zetas",
     "require",
     "scaled_spec",
+    "scan_levels",
     "setpoint_design",
     "solve_design_lmi",
     "solve_gain_lmi",

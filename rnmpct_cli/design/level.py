@@ -28,6 +28,9 @@ from .types import Design, SteadyMargins, TerminalLevel, terminal_inflation
 SUPPORT_MARGIN = 0.01
 """Relative margin on √ρ kept below the sampled minimum of the support-function room."""
 
+CERTIFIED_STATUS = "lowered to the largest level of the scan the y-box certificate holds at"
+"""The status of a level chosen by the certified bounds (:mod:`.certified`)."""
+
 
 def level_limit_from_margins(
     xs: np.ndarray,
@@ -292,6 +295,7 @@ def terminal_level(
     samples: np.ndarray,
     margins: SteadyMargins,
     n_dirs: int = 400,
+    rho: float | None = None,
 ) -> TerminalLevel:
     """ρ: the largest level with Assumption 7.2-7.5 and eq. (rnmpct_lyap_ineq) on Y_t.
 
@@ -312,6 +316,9 @@ def terminal_level(
         :func:`~rnmpct_cli.design.setpoints.steady_margins` of ``samples``.
     n_dirs : int
         Sampled points of Ω per steady state.
+    rho : float or None
+        A level chosen by the certified y-box bounds (:mod:`.certified`, below the sampled
+        one): kept as it is, its sampled margins recorded; None: searched as above.
 
     Returns
     -------
@@ -331,9 +338,11 @@ def terminal_level(
     def holds(level: float) -> bool:
         return dynamic_conditions_hold(checker, xs_c, us_c, level, inflation, n_dirs)[0]
 
-    rho, status = 0.0, "largest level allowed by Ass. 7.2-7.3"
+    chosen, rho, status = rho, 0.0, "largest level allowed by Ass. 7.2-7.3"
     fixed = design.spec.design.terminal.rho
-    if fixed is not None:
+    if chosen is not None:
+        rho, status = float(chosen), CERTIFIED_STATUS
+    elif fixed is not None:
         rho, status = float(fixed), "fixed by the spec (design.terminal.rho)"
     elif rho_ab > 0:
         rho, status = _search_level(holds, rho_ab, design.setpoints.rho_target)

@@ -29,6 +29,7 @@ from ..executor import Executor
 from ..model.plant import Plant, build_plant, discretisation_error
 from ..model.spec import InvarianceRetry, PlantSpec, TubeGainMode
 from ..sets.polytope import region_grid
+from .certified import CertifiedOutcome, LevelScan
 from .explain import explain_empty_tubes
 from .gain import design_gain, plant_zetas
 from .horizon import invariance_horizon
@@ -44,6 +45,10 @@ AcceptanceCheck = Callable[[Design, Plant], list[str]]
 INVARIANCE_CHECK = "ass7.5_invariance"
 """The name of the check of Assumption 7.5 (``f(Ω) ⊆ X_f``) among the failed checks."""
 
+CERTIFIED_CHECK = "terminal.certified_level"
+"""The name of the certified y-box scan of the level (:mod:`.certified`) among the failed
+checks."""
+
 
 def finished_failure(design: Design, failed: list[str]) -> DesignFailure:
     """The typed reason of a finished try that its acceptance check refused.
@@ -58,10 +63,13 @@ def finished_failure(design: Design, failed: list[str]) -> DesignFailure:
     Returns
     -------
     DesignFailure
+        ``NOT_CERTIFIED`` when only the certified scan (:data:`CERTIFIED_CHECK`) failed;
         ``INVARIANCE`` when the check of Assumption 7.5 (:data:`INVARIANCE_CHECK`) failed or
         the level step found it failing at every level (``margin_invariance < 0``), else
         ``CHECKS_FAILED``.
     """
+    if failed == [CERTIFIED_CHECK]:
+        return DesignFailure.NOT_CERTIFIED
     lv = design.level
     if INVARIANCE_CHECK in failed or (lv is not None and lv.margin_invariance < 0):
         return DesignFailure.INVARIANCE
@@ -241,7 +249,7 @@ def step_setpoints(design: Design, plant: Plant, report: Report = _quiet) -> Des
     return replace(design, setpoints=setpoint_design(design, plant, report), level=None)
 
 
-def step_level(design: Design, plant: Plant, n_dirs: int = 400) -> Design:
+def step_level(design: Design, plant: Plant, n_dirs: int = 400, rho: float | None = None) -> Design:
     """Step 5: ρ, the largest level with Assumption 7.2-7.5 and eq. (rnmpct_lyap_ineq) on Y_t.
 
     Parameters
@@ -252,6 +260,9 @@ def step_level(design: Design, plant: Plant, n_dirs: int = 400) -> Design:
         The plant.
     n_dirs : int
         Sampled points of Ω per steady state (:func:`~.level.terminal_level`).
+    rho : float or None
+        A level chosen by the certified bounds (a :data:`~.certified.LevelScan`),
+        kept with its sampled margins; None: the largest sampled level.
 
     Returns
     -------
@@ -274,7 +285,7 @@ def step_level(design: Design, plant: Plant, n_dirs: int = 400) -> Design:
             "Y_t contains a steady output outside the tightened constraints",
             DesignFailure.SETPOINT_POLYTOPE,
         )
-    level = terminal_level(design, plant, samples, mg, n_dirs)
+    level = terminal_level(design, plant, samples, mg, n_dirs, rho)
     return replace(design, level=replace(level, seconds=time.perf_counter() - t0))
 
 
@@ -335,6 +346,14 @@ def next_attempt(
 ) -> Attempt:
     """The retry policy of :func:`design_all`: the next try after a failure, by its reason.
 
+    * The certified y-box bounds fail at every level of the scan (``NOT_CERTIFIED``,
+      :mod:`.certified`; the sampled checks passed): the candidate region shrunk about its
+      centre by ``shrink`` with the next ζ of the list (after the last, the first again),
+      same horizon. Those bounds need a linear gap ``κ² − ‖M(y)‖²`` that the remainder over
+      the hull of Ω does not use up: ζ changes K, P, ``‖M‖`` and the inflation c of Ω
+      (hence κ), the smaller region keeps Ω away from the state bounds (where the
+      curvature of the dynamics commonly grows) and the LMIs to fewer linearisations;
+      a failed certificate costs a whole try, so both change at once.
     * Assumption 7.5 failed (``INVARIANCE``) and a horizon other than the try's is given
       (``design.invariance_retry: horizon``, :func:`~.horizon.invariance_horizon`): that
       horizon, with the same ζ and region.
@@ -375,6 +394,9 @@ def next_attempt(
     """
     if reason is DesignFailure.INVARIANCE and horizon is not None and horizon != att.horizon:
         return replace(att, horizon=horizon)
+    if reason is DesignFailure.NOT_CERTIFIED:
+        nxt = (att.zeta_index + 1) % len(att.zetas)
+        return replace(att, zeta_index=nxt, region=_shrunk(att.region, shrink))
     tube_bound = reason in _TUBE_BOUND
     if tube_bound and not att.tube and can_retune:
         return replace(att, tube=True)
@@ -386,12 +408,46 @@ def next_attempt(
             return replace(att, zeta_index=larger[0])
     elif att.zeta_index + 1 < len(att.zetas):
         return replace(att, zeta_index=att.zeta_index + 1)
-    lo, hi = att.region
-    c = 0.5 * (lo + hi)
-    half = 0.5 * (hi - lo) * shrink
     longer = not tube_bound and attempt % 2 == 0 and att.horizon < max_horizon
     H = att.horizon + 1 if longer else att.horizon
-    return Attempt(att.zetas, 0, H, (c - half, c + half), att.tube)
+    return Attempt(att.zetas, 0, H, _shrunk(att.region, shrink), att.tube)
+
+
+def _shrunk(region: tuple[np.ndarray, np.ndarray], shrink: float) -> tuple[np.ndarray, np.ndarray]:
+    """The region ``(lo, hi)`` shrunk about its centre by ``shrink``."""
+    lo, hi = region
+    c = 0.5 * (lo + hi)
+    half = 0.5 * (hi - lo) * shrink
+    return c - half, c + half
+
+
+def _certified_try(
+    d: Design, plant: Plant, check: AcceptanceCheck | None, level_scan: LevelScan, report: Report
+) -> tuple[Design, list[str]]:
+    """The certified scan of the level of a try that passed its checks: the design unchanged
+    when the scan does not apply or certifies the sampled level; its level lowered to the
+    certified one (then checked again); ``[CERTIFIED_CHECK]`` failed when no level of the
+    scan is certified."""
+    scan = level_scan(d, plant)
+    if scan is None:
+        return d, []
+    tried = f"{len(scan.searched)} y-box searches, {scan.skipped} levels failed at Y_t's vertices"
+    if scan.outcome is CertifiedOutcome.HELD:
+        report(f"  certified: the y-box bounds hold at rho = {scan.rho:.4g} ({scan.n_boxes} boxes)")
+        return d, []
+    if scan.outcome is CertifiedOutcome.NONE:
+        report(
+            f"  certified: the y-box bounds of Ass. 7.5 / the decrease fail at every level "
+            f"from rho = {scan.rho_sampled:.4g} down ({tried}; last margins "
+            f"{scan.invariance_margin:.3g}, {scan.decrease_margin:.3g})"
+        )
+        return d, [CERTIFIED_CHECK]
+    report(
+        f"  certified: the y-box bounds hold at rho = {scan.rho:.4g}, not at the sampled "
+        f"{scan.rho_sampled:.4g} ({tried}): level lowered"
+    )
+    d2 = step_level(d, plant, rho=scan.rho)
+    return d2, ([] if check is None else check(d2, plant))
 
 
 def _run_steps(
@@ -456,6 +512,7 @@ def design_all(
     check: AcceptanceCheck | None = None,
     on_failure: Callable[[DesignFailure], None] | None = None,
     executor: Executor | None = None,
+    level_scan: LevelScan | None = None,
 ) -> tuple[Design, list[str]]:
     """The whole pipeline with the appendix's iteration.
 
@@ -468,7 +525,10 @@ def design_all(
     which Assumption 7.5 failed (``INVARIANCE``), with ``design.invariance_retry: horizon``,
     the horizon of :func:`~.horizon.invariance_horizon` for that try's K, P and tables.
     Failures of the plant's model (``DISCRETISATION``, ``LIPSCHITZ_UNBOUNDED``) end the
-    iteration at once.
+    iteration at once. With a ``level_scan``, a try that passes its checks is then scanned
+    (:mod:`.certified`): kept when the scan does not apply or certifies its level, its level
+    lowered to the certified one of the scan, or failed (``NOT_CERTIFIED``) when the scan
+    certifies none.
 
     Parameters
     ----------
@@ -487,11 +547,16 @@ def design_all(
     executor : Executor, optional
         Where the Lipschitz sampling runs (:mod:`rnmpct_cli.executor`; default: in this
         process, or a dask cluster); the design is the same.
+    level_scan : callable or None
+        ``level_scan(design, plant)``, the certified level of a finished try
+        (:data:`~.certified.LevelScan`; :func:`rnmpct_cli.verify.design_and_verify` gives
+        :func:`rnmpct_cli.verify.level_scan.certified_level_scan`); None: no scan.
 
     Returns
     -------
     design : Design
-        The first accepted design, else the last finished one.
+        The first accepted design, else the first that only the certified scan refused,
+        else the last finished one.
     log : list of str
         One line per try.
 
@@ -524,6 +589,7 @@ def design_all(
     log: list[str] = []
     last_error: DesignError | None = None
     best: Design | None = None
+    sampled: Design | None = None  # the first try refused by the certified scan alone
     for attempt in range(1, tries + 1):
         cur = _with_region(spec, att.region)
         what = (
@@ -535,7 +601,11 @@ def design_all(
         try:
             d = _run_steps(Design(cur, horizon=att.horizon), plant, att, report, executor)
             failed = [] if check is None else check(d, plant)
+            if level_scan is not None and not failed:
+                d, failed = _certified_try(d, plant, check, level_scan, report)
             best = d
+            if sampled is None and failed == [CERTIFIED_CHECK]:
+                sampled = d
             if not failed:
                 done = ": all checks pass" if check is not None else ": steps succeeded"
                 log.append(what + done)
@@ -575,6 +645,12 @@ def design_all(
             retune,
             horizon,
         )
+    if sampled is not None:
+        report(
+            "no try is certified by the y-box bounds: the first that passes the sampled "
+            "checks is kept (`rnmpct verify --strict` will fail)"
+        )
+        return sampled, log
     if best is not None:
         return best, log
     raise DesignError(f"design failed after {tries} tries; last: {last_error}", last_error.reason)

@@ -11,14 +11,17 @@ from .certificate import Verification, render_report, run_verification, strict_c
 from .certified import certified_checks
 from .checks import design_and_verify, failed_checks, sampled_checks, verify_design
 from .evidence import Check, Evidence
+from .level_scan import certified_level_scan, point_bounds_hold
 
 __all__ = [
     "Check",
     "Evidence",
     "Verification",
     "certified_checks",
+    "certified_level_scan",
     "design_and_verify",
     "failed_checks",
+    "point_bounds_hold",
     "render_report",
     "run_verification",
     "sampled_checks",

@@ -35,6 +35,7 @@ from .assumptions import (
 )
 from .certified import certified_checks
 from .evidence import Check
+from .level_scan import certified_level_scan
 
 #: the design groups every check needs
 GROUPS = ("gain", "lipschitz", "tubes", "setpoints", "level")
@@ -165,7 +166,8 @@ def design_and_verify(
 ) -> tuple[Design, list[str]]:
     """The design iteration of the appendix, accepting a design only when every check of
     :func:`verify_design` passes (:func:`rnmpct_cli.design.pipeline.design_all` with
-    :func:`failed_checks`).
+    :func:`failed_checks`) and, where `verify` certifies with the y-box bounds alone, at a
+    level they certify (:func:`~.level_scan.certified_level_scan`).
 
     Parameters
     ----------
@@ -187,5 +189,10 @@ def design_and_verify(
         One line per try (the failed checks named).
     """
     return design_all(
-        spec, report=report, max_tries=max_tries, check=failed_checks, executor=executor
+        spec,
+        report=report,
+        max_tries=max_tries,
+        check=failed_checks,
+        executor=executor,
+        level_scan=certified_level_scan,
     )

@@ -12,7 +12,10 @@ import pytest
 from conftest import CONFIGS
 
 from rnmpct_cli.design import pipeline
+from rnmpct_cli.design.certified import CertifiedLevel, CertifiedOutcome
+from rnmpct_cli.design.level import CERTIFIED_STATUS
 from rnmpct_cli.design.pipeline import (
+    CERTIFIED_CHECK,
     INVARIANCE_CHECK,
     Attempt,
     design_all,
@@ -36,6 +39,8 @@ def _attempt(zeta_index: int = 0, horizon: int = 4, tube: bool = True) -> Attemp
 
 def test_next_attempt_tries_the_next_zeta_first_unless_the_tube_binds() -> None:
     for reason in DesignFailure:
+        if reason is DesignFailure.NOT_CERTIFIED:
+            continue  # the region shrinks too: below
         nxt = next_attempt(_attempt(0, tube=False), reason, 1, 0.5, 12)
         assert nxt.region is REGION
         if reason in (DesignFailure.TUBES_EMPTY, DesignFailure.NO_ADMISSIBLE_SETPOINT):
@@ -80,6 +85,19 @@ def test_after_a_failed_invariance_the_diagnosed_horizon_is_tried() -> None:
         assert (other.zeta_index, other.horizon) == (1, 5), (h, reason)
 
 
+def test_after_a_failed_certified_scan_the_region_shrinks_with_the_next_zeta() -> None:
+    """NOT_CERTIFIED: the next zeta (the first again after the last) and the region shrunk
+    about its centre, at the same horizon, on every try (odd or even)."""
+    for attempt in (1, 2):
+        nxt = next_attempt(_attempt(0, horizon=4), DesignFailure.NOT_CERTIFIED, attempt, 0.5, 12)
+        assert (nxt.zeta, nxt.horizon, nxt.tube) == (0.85, 4, True)
+        np.testing.assert_allclose(nxt.region[0], [0.45, 0.65])
+        np.testing.assert_allclose(nxt.region[1], [0.95, 1.15])
+        again = next_attempt(nxt, DesignFailure.NOT_CERTIFIED, attempt + 1, 0.5, 12)
+        assert (again.zeta, again.horizon) == (0.8, 4)
+        np.testing.assert_allclose(again.region[0], [0.575, 0.775])
+
+
 def test_a_refused_design_is_typed_by_its_checks_and_level(pendulum) -> None:
     _, _, design, _ = pendulum
     assert design.level.margin_invariance >= 0
@@ -87,6 +105,9 @@ def test_a_refused_design_is_typed_by_its_checks_and_level(pendulum) -> None:
     assert finished_failure(design, ["ass9.setpoints_admissible"]) is DesignFailure.CHECKS_FAILED
     broken = replace(design, level=replace(design.level, margin_invariance=-1e-3))
     assert finished_failure(broken, ["ass9.setpoints_admissible"]) is DesignFailure.INVARIANCE
+    assert finished_failure(design, [CERTIFIED_CHECK]) is DesignFailure.NOT_CERTIFIED
+    both = [CERTIFIED_CHECK, "ass9.setpoints_admissible"]
+    assert finished_failure(design, both) is DesignFailure.CHECKS_FAILED
 
 
 def test_a_diagnosed_zeta_is_tried_next() -> None:
@@ -136,6 +157,50 @@ def test_design_all_asks_its_check_and_retries_on_failure(cheap_spec) -> None:
     assert plain.gain.zeta == zetas[0] and len(plain_log) == 1
     assert plain_log[0].endswith("steps succeeded")
     np.testing.assert_array_equal(plain.gain.K, seen[0].gain.K)  # deterministic
+
+
+def test_design_all_retries_after_a_failed_certified_scan_and_lowers_the_level(
+    cheap_spec,
+) -> None:
+    """The certified scan refuses the first try (NOT_CERTIFIED: next zeta, region shrunk)
+    and lowers the level of the second: the design accepted has that level, with its
+    sampled margins re-measured there, and the check ran on it."""
+    spec = replace(cheap_spec, design=replace(cheap_spec.design, max_tries=3))
+    scans, checked, seen = [], [], []
+
+    def scan(design, plant):
+        scans.append(design)
+        rho = design.level.rho
+        if len(scans) == 1:
+            return CertifiedLevel(CertifiedOutcome.NONE, 0.0, rho, (rho,), 0, -1.0, -1.0, 1)
+        return CertifiedLevel(CertifiedOutcome.LOWERED, 0.49 * rho, rho, (rho,), 1, 0, 0, 1)
+
+    def check(design, plant) -> list[str]:
+        checked.append(design.level.rho)
+        return []
+
+    design, log = design_all(spec, check=check, on_failure=seen.append, level_scan=scan)
+    zetas = spec.design.terminal.zeta
+    assert seen == [DesignFailure.NOT_CERTIFIED]
+    assert [d.gain.zeta for d in scans] == [zetas[0], zetas[1]]
+    lo0 = spec.design.setpoints.region_min
+    assert (scans[1].spec.design.setpoints.region_min > lo0).all()
+    assert log[0].endswith("failed " + CERTIFIED_CHECK)
+    assert design.level.rho == pytest.approx(0.49 * scans[1].level.rho, rel=1e-12)
+    assert design.level.status == CERTIFIED_STATUS
+    assert checked[-1] == design.level.rho
+    assert design.level.margin_invariance != scans[1].level.margin_invariance
+    off, _ = design_all(spec, check=check)
+    assert off.gain.zeta == zetas[0] and len(scans) == 2  # the scan is not run
+
+    def never(design, plant):
+        scans.append(design)
+        rho = design.level.rho
+        return CertifiedLevel(CertifiedOutcome.NONE, 0.0, rho, (rho,), 0, -1.0, -1.0, 1)
+
+    two = replace(spec, design=replace(spec.design, max_tries=2))
+    kept, log = design_all(two, check=check, level_scan=never)
+    assert len(log) == 2 and kept is scans[2]  # the first try, not the last
 
 
 @pytest.mark.parametrize(
