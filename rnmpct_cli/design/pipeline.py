@@ -432,14 +432,15 @@ def _certified_try(
     if scan is None:
         return d, []
     tried = f"{len(scan.searched)} y-box searches, {scan.skipped} levels failed at Y_t's vertices"
+    if scan.searched:
+        tried += f"; last margins {scan.invariance_margin:.3g}, {scan.decrease_margin:.3g}"
     if scan.outcome is CertifiedOutcome.HELD:
         report(f"  certified: the y-box bounds hold at rho = {scan.rho:.4g} ({scan.n_boxes} boxes)")
         return d, []
     if scan.outcome is CertifiedOutcome.NONE:
         report(
             f"  certified: the y-box bounds of Ass. 7.5 / the decrease fail at every level "
-            f"from rho = {scan.rho_sampled:.4g} down ({tried}; last margins "
-            f"{scan.invariance_margin:.3g}, {scan.decrease_margin:.3g})"
+            f"from rho = {scan.rho_sampled:.4g} down ({tried})"
         )
         return d, [CERTIFIED_CHECK]
     report(
