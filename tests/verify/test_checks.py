@@ -14,6 +14,7 @@ from rnmpct_cli.model.plant import build_plant
 from rnmpct_cli.model.spec import load_spec
 from rnmpct_cli.verify import Evidence, design_and_verify, failed_checks, verify_design
 from rnmpct_cli.verify import checks as checks_module
+from rnmpct_cli.verify.level_scan import certified_level_scan
 
 #: every check of a complete design, in the order the report lists them
 NAMES = [
@@ -59,13 +60,21 @@ def test_an_incomplete_design_fails_one_check_naming_the_missing_groups(referenc
 def test_design_and_verify_accepts_by_the_failed_checks(monkeypatch, spec) -> None:
     seen = {}
 
-    def fake_design_all(spec_, report, max_tries, check, executor):
-        seen.update(spec=spec_, max_tries=max_tries, check=check, executor=executor)
+    def fake_design_all(spec_, report, max_tries, check, executor, level_scan):
+        seen.update(
+            spec=spec_, max_tries=max_tries, check=check, executor=executor, scan=level_scan
+        )
         return "design", ["log"]
 
     monkeypatch.setattr(checks_module, "design_all", fake_design_all)
     assert design_and_verify(spec, max_tries=3) == ("design", ["log"])
-    assert seen == {"spec": spec, "max_tries": 3, "check": failed_checks, "executor": None}
+    assert seen == {
+        "spec": spec,
+        "max_tries": 3,
+        "check": failed_checks,
+        "executor": None,
+        "scan": certified_level_scan,
+    }
     ex = LocalExecutor(threads=2)
     design_and_verify(spec, max_tries=3, executor=ex)
     assert seen["executor"] is ex

@@ -39,6 +39,18 @@ def _certified(design, plant, reuse, rho) -> bool:
     return bool(cert.invariance_certified and cert.decrease_certified)
 
 
+def _brute_force_holds(design, plant, rho) -> bool:
+    """f(Ω) ⊆ X_f and the decrease at sampled points of Ω over Y_t's vertices and interior
+    samples (the design's sampled checker, independent of the interval bounds)."""
+    V = design.setpoints.polytope.vertices
+    ys = np.vstack([V, design.setpoints.polytope.interior_samples(30, seed=3)])
+    xs, us = plant.closed_form.map(ys.shape[0])(ys.T)
+    chk = TerminalChecker(plant, design.gain.K, design.gain.P)
+    c = terminal_inflation(design)
+    m_c, m_d, _ = chk.worst(np.asarray(xs).T, np.asarray(us).T, rho, rho_omega(rho, c), 200, 1)
+    return bool(m_c <= 0 and m_d <= 0)
+
+
 def test_scan_levels_are_geometric_from_the_sampled_level() -> None:
     lv = scan_levels(0.3)
     assert lv.shape == (LEVELS,) and lv[0] == 0.3
@@ -52,7 +64,8 @@ def test_the_six_tank_level_is_held_as_designed(cascade6) -> None:
     scan = certified_level_scan(design, plant, **reuse)
     assert scan is not None and scan.outcome is CertifiedOutcome.HELD
     assert scan.rho == design.level.rho and scan.searched == (design.level.rho,)
-    assert _certified(design, plant, reuse, design.level.rho)
+    assert scan.invariance_margin > 0 and scan.decrease_margin > 0
+    assert _brute_force_holds(design, plant, scan.rho)
 
 
 def test_a_level_the_bounds_cannot_certify_is_lowered_to_a_certified_one(cascade6) -> None:
@@ -72,14 +85,7 @@ def test_a_level_the_bounds_cannot_certify_is_lowered_to_a_certified_one(cascade
     fns, c = reuse["functions"], terminal_inflation(design)
     V = design.setpoints.polytope.vertices
     assert point_bounds_hold(fns, np.vstack([V, V.mean(axis=0, keepdims=True)]), scan.rho, c)
-    # brute force (the sampled checker of the design, independent of the interval bounds)
-    ys = np.vstack([V, design.setpoints.polytope.interior_samples(30, seed=3)])
-    xs, us = plant.closed_form.map(ys.shape[0])(ys.T)
-    chk = TerminalChecker(plant, design.gain.K, design.gain.P)
-    m_c, m_d, _ = chk.worst(
-        np.asarray(xs).T, np.asarray(us).T, scan.rho, rho_omega(scan.rho, c), 200, 1
-    )
-    assert m_c <= 0 and m_d <= 0
+    assert _brute_force_holds(design, plant, scan.rho)
     assert scan.invariance_margin > 0 and scan.decrease_margin > 0
 
 
