@@ -273,11 +273,12 @@ def _render_modes(rows: list[dict]) -> list[str]:
         "`design.terminal.tube_gain` (*plain*: K of the terminal LMI; *lp*: K of the LP over",
         "sampled Jacobians on every try; *auto*: after a try that the tube bound) and the retry",
         "after a failed Ass. 7.5 `design.invariance_retry` (*zeta*: the next ζ, the appendix's",
-        "advice; *horizon*: the horizon of the linearised invariance first). *plain* = plain +",
-        "zeta (the paper's construction), *lp* = lp + zeta, *auto* = auto + zeta, *horizon* =",
-        "plain + horizon, *default* = auto + horizon (the defaults). Ratios against plain; `-`",
-        "where both are 0 (0/0) or a construction was not measured. Seconds: the capacity search",
-        "of that construction.",
+        "advice; *horizon*: the horizon of the linearised invariance first; *capacity*: K and P",
+        "chosen for the invariance first, then as *horizon*). *plain* = plain + zeta (the",
+        "paper's construction), *lp* = lp + zeta, *auto* = auto + zeta, *horizon* = plain +",
+        "horizon, *capacity* = plain + capacity, *default* = auto + capacity (the defaults).",
+        "Ratios against plain; `-` where both are 0 (0/0) or a construction was not measured.",
+        "Seconds: the capacity search of that construction.",
         "",
         "| plant | "
         + " | ".join(f"s* {k}" for k in names)
