@@ -31,6 +31,7 @@ def vertices(spec, plant):
     return region_linearisations(plant, sp.region_min, sp.region_max, 5)
 
 
+@pytest.mark.slow  # 25 s: a bisection of LMIs, each solved in full
 def test_zeta_threshold_separates_feasible_from_infeasible(spec, vertices) -> None:
     _, A, B = vertices
     z = zeta_threshold(spec, A, B, tol=0.01)
@@ -58,6 +59,7 @@ def test_diagnosis_of_the_reference_design(reference, plant) -> None:
     assert np.isfinite(diag.zeta_min)
 
 
+@pytest.mark.slow  # 17 s: the same bisection over the region's LMI grid
 def test_lmi_zeta_threshold_is_that_of_the_region_lmi_grid(spec, plant) -> None:
     """The threshold design_all uses after a failed LMI: the spec's region at its LMI grid."""
     spec = coarse(spec)

@@ -83,6 +83,7 @@ def test_the_certificate_is_the_same_every_run(pendulum, certified) -> None:
         ), name
 
 
+@pytest.mark.slow  # 16 s: a verification that runs its box budget out
 def test_a_spent_box_budget_is_not_certified_and_says_so(pendulum, reference) -> None:
     """On the pendulum the y-box bounds alone settle Ass. 7.5 and the decrease (the
     sign-keeping bound: no directional box, so a budget of 50 changes nothing). On the
