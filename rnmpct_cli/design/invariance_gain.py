@@ -35,6 +35,7 @@ import numpy as np
 
 from ..errors import DesignError, DesignFailure
 from ..model.plant import Plant, SteadyStates, steady_state
+from ..sets.ellipsoid import omega_inflation
 from ..sets.polytope import region_grid
 from .diagnostics import invariance_root, zeta_eff
 from .gain import LMI_RTOL, lmi_blocks, lmi_residuals, steady_linearisations
@@ -112,7 +113,8 @@ def inflation_ratio(
 ) -> float:
     """``max_e eᵀPe · max(max_i (P⁻¹)_ii / r_x,i², max_k (K P⁻¹ Kᵀ)_kk / r_u,k²)``.
 
-    The squared inflation of Ω over the vertices e of the box F, in units of the largest
+    The squared inflation of Ω over the vertices e of the box F
+    (:func:`~rnmpct_cli.sets.ellipsoid.omega_inflation`), in units of the largest
     level whose ellipsoid ``{δᵀPδ ≤ ρ}`` fits the room (the support function along each
     state and each input): the same for P and any multiple of it.
 
@@ -133,12 +135,11 @@ def inflation_ratio(
     -------
     float
     """
-    E = box_vertices(np.asarray(F, dtype=float))
     Pi = np.linalg.inv(P)
     fit = max(
         float(np.max(np.diag(Pi) / room_x**2)), float(np.max(np.diag(K @ Pi @ K.T) / room_u**2))
     )
-    return float(np.einsum("ij,jk,ik->i", E, P, E).max()) * fit
+    return omega_inflation(P, np.asarray(F, dtype=float)) ** 2 * fit
 
 
 def room_gain_lmi(
