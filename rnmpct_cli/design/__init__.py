@@ -33,7 +33,7 @@ from .gain import (
 )
 from .given import design_from_tables
 from .horizon import HorizonChoice, invariance_horizon
-from .invariance_gain import InvarianceGain, invariance_gain, linearised_capacity, room_gain_lmi
+from .invariance_pair import InvarianceGain, invariance_gain, linearised_capacity, room_gain_lmi
 from .level import (
     SUPPORT_MARGIN,
     TerminalChecker,

@@ -830,7 +830,7 @@ def design_gain(
         Choose K for the tube (see above).
     given : str
         ``source`` of a given ``K_fixed``, ``P_fixed`` (``"spec"``, or ``"invariance"`` for
-        the pair of :func:`~.invariance_gain.invariance_gain`).
+        the pair of :func:`~.invariance_pair.invariance_gain`).
 
     Returns
     -------

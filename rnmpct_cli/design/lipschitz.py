@@ -280,37 +280,6 @@ class _Sampler:
 
 
 @dataclass(frozen=True, eq=False)
-class LipschitzRecipe:
-    """What a worker of a cluster needs for the sampling of the Lipschitz tables (a
-    :class:`~rnmpct_cli.executor.Recipe`): the plant is built anew from the spec.
-
-    Attributes
-    ----------
-    spec : PlantSpec
-        The plant spec (``build_plant(spec)``).
-    K : numpy.ndarray
-        Shape (m, n): the gain of ``u = K x + c``.
-    """
-
-    spec: PlantSpec
-    K: np.ndarray
-
-    @functools.cached_property
-    def key(self) -> str:
-        """Hash of the spec and K."""
-        return fingerprint("lipschitz", self.spec, self.K)
-
-    def build(self) -> _Sampler:
-        """The blocks of :func:`jacobian_blocks` for ``build_plant(spec)`` and K.
-
-        Returns
-        -------
-        _Sampler
-        """
-        return _Sampler(jacobian_blocks(build_plant(self.spec), self.K)[0])
-
-
-@dataclass(frozen=True, eq=False)
 class BlocksRecipe:
     """What a worker of a cluster needs for the certified Lipschitz tables (a
     :class:`~rnmpct_cli.executor.Recipe` of the function of :func:`jacobian_blocks`, for
@@ -340,6 +309,35 @@ class BlocksRecipe:
         casadi.Function
         """
         return jacobian_blocks(build_plant(self.spec), self.K)[0]
+
+
+@dataclass(frozen=True, eq=False)
+class LipschitzRecipe(BlocksRecipe):
+    """What a worker of a cluster needs for the sampling of the Lipschitz tables (a
+    :class:`~rnmpct_cli.executor.Recipe`): the blocks of :class:`BlocksRecipe`, wrapped
+    for the sampler.
+
+    Attributes
+    ----------
+    spec : PlantSpec
+        The plant spec (``build_plant(spec)``).
+    K : numpy.ndarray
+        Shape (m, n): the gain of ``u = K x + c``.
+    """
+
+    @functools.cached_property
+    def key(self) -> str:
+        """Hash of the spec and K."""
+        return fingerprint("lipschitz", self.spec, self.K)
+
+    def build(self) -> _Sampler:  # type: ignore[override]
+        """The blocks of :func:`jacobian_blocks` for ``build_plant(spec)`` and K.
+
+        Returns
+        -------
+        _Sampler
+        """
+        return _Sampler(super().build())
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ from .certified import CertifiedOutcome, LevelScan
 from .explain import explain_empty_tubes
 from .gain import design_gain, plant_zetas
 from .horizon import invariance_horizon
-from .invariance_gain import InvarianceGain, invariance_gain
+from .invariance_pair import InvarianceGain, invariance_gain
 from .level import terminal_level
 from .lipschitz import compute_lipschitz
 from .setpoints import Report, setpoint_design, steady_margins
@@ -106,7 +106,7 @@ def step_gain(
         Re-choose K for the tube (:func:`~.tube_gain.tube_gain`) and P for it; None: when
         ``design.terminal.tube_gain`` is ``lp``.
     given : InvarianceGain or None
-        K and P chosen for the invariance (:func:`~.invariance_gain.invariance_gain`):
+        K and P chosen for the invariance (:func:`~.invariance_pair.invariance_gain`):
         used as they are (``source`` ``"invariance"``), at their ζ, instead of the LMIs.
 
     Returns
@@ -309,7 +309,7 @@ class Attempt:
     ``zetas``: the contraction factors to try in turn, ``zeta_index`` the current one,
     ``horizon`` N_p, ``region`` the candidate setpoint region ``(lo (p,), hi (p,))``,
     ``tube`` whether K is chosen for the tube (:func:`~.tube_gain.tube_gain`), ``given``
-    K and P chosen for the invariance (:func:`~.invariance_gain.invariance_gain`; None: the
+    K and P chosen for the invariance (:func:`~.invariance_pair.invariance_gain`; None: the
     LMIs of the try's ζ).
     """
 
@@ -361,7 +361,7 @@ def next_attempt(
     """The retry policy of :func:`design_all`: the next try after a failure, by its reason.
 
     * Assumption 7.5 failed (``INVARIANCE``) and K, P chosen for the invariance are given
-      (``design.invariance_retry: capacity``, :func:`~.invariance_gain.invariance_gain`):
+      (``design.invariance_retry: capacity``, :func:`~.invariance_pair.invariance_gain`):
       that pair at the horizon its score assumed, with the same region.
     * The certified y-box bounds fail at every level of the scan (``NOT_CERTIFIED``,
       :mod:`.certified`; the sampled checks passed): the candidate region shrunk about its
@@ -522,7 +522,7 @@ def _zeta_after_lmi_failure(spec: PlantSpec, plant: Plant, report: Report) -> fl
 def _gain_after_invariance(
     design: Design, plant: Plant, zetas: tuple[float, ...], report: Report
 ) -> InvarianceGain | None:
-    """After ``INVARIANCE``: K, P of :func:`~.invariance_gain.invariance_gain` (reported), or
+    """After ``INVARIANCE``: K, P of :func:`~.invariance_pair.invariance_gain` (reported), or
     None when it finds none better than the try's."""
     got = invariance_gain(design, plant, zetas)
     if got is None:
@@ -571,7 +571,7 @@ def design_all(
     LMI proven infeasible (``LMI_INFEASIBLE``) the diagnosed smallest feasible ζ (+ 0.02) is
     tried next, after a numerical failure of the LMI the next ζ of the list; after a try on
     which Assumption 7.5 failed (``INVARIANCE``), with ``design.invariance_retry: capacity``
-    first K and P chosen for the invariance (:func:`~.invariance_gain.invariance_gain`,
+    first K and P chosen for the invariance (:func:`~.invariance_pair.invariance_gain`,
     once per call, when it scores the try's w̄ or more), then, and with ``horizon``, the
     horizon of :func:`~.horizon.invariance_horizon` for that try's K, P and tables.
     Failures of the plant's model (``DISCRETISATION``, ``LIPSCHITZ_UNBOUNDED``) end the

@@ -162,7 +162,7 @@ class InvarianceRetry(Enum):
     N_p sets both the inflation ``c`` of Ω through F(N_p−1) and the room through R(N_p−1),
     R(N_p)), then the next ζ; ``CAPACITY``: first, once, K and P chosen for the invariance
     instead of the terminal set's volume
-    (:func:`~rnmpct_cli.design.invariance_gain.invariance_gain`: the same LMIs, the
+    (:func:`~rnmpct_cli.design.invariance_pair.invariance_gain`: the same LMIs, the
     smallest inflation of Ω against the room of the steady state with the most room, ζ by
     the linearised capacity at N_p = 1), then as ``HORIZON``.
     """

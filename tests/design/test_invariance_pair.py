@@ -7,7 +7,6 @@ model is linear), and the design iteration against the horizon retry alone."""
 
 from __future__ import annotations
 
-import importlib
 import itertools
 from dataclasses import replace
 
@@ -15,8 +14,9 @@ import numpy as np
 import pytest
 from antenna_case import antenna_spec, first_try, holding_by_hand
 
+from rnmpct_cli.design import invariance_pair
 from rnmpct_cli.design.gain import solve_gain_lmi
-from rnmpct_cli.design.invariance_gain import (
+from rnmpct_cli.design.invariance_pair import (
     MAX_VERTICES,
     InvarianceGain,
     box_vertices,
@@ -119,8 +119,7 @@ def test_beyond_the_vertex_limit_the_s_procedure_is_sound_and_no_better(monkeypa
     K, P, ratio, _ = room_gain_lmi(*args)
     assert _lmis_hold(A, B, K, P, np.eye(n), np.eye(1), 0.9)
     assert ratio == pytest.approx(_ratio_by_hand(K, P, np.ones(n), np.ones(1), F), rel=1e-9)
-    module = importlib.import_module("rnmpct_cli.design.invariance_gain")  # not the function
-    monkeypatch.setattr(module, "MAX_VERTICES", 2**n)
+    monkeypatch.setattr(invariance_pair, "MAX_VERTICES", 2**n)
     _, _, exact, _ = room_gain_lmi(*args)
     assert exact <= ratio * (1 + 1e-5)
 
