@@ -12,7 +12,7 @@ come from the spec's closed form or from a damped, vectorised Newton method on
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import numpy as np
@@ -20,6 +20,9 @@ import numpy as np
 from .expr import parse_expression
 from .integrators import INTEGRATORS
 from .spec import PlantSpec
+
+#: How many results of :func:`steady_state` a :class:`Plant` keeps (its ``steady_cache``).
+STEADY_CACHE_SIZE = 16
 
 
 @dataclass(frozen=True, eq=False)
@@ -44,6 +47,11 @@ class Plant:
         ``(x, u, w) -> (f_x (n,n), f_u (n,m), f_w (n,r))``.
     closed_form : casadi.Function or None
         ``y_s -> (x_s, u_s)`` from the spec, when it gives one.
+    steady_cache : dict
+        The last :data:`STEADY_CACHE_SIZE` results of :func:`steady_state` by their
+        query (the bytes of ``y_s`` and the tolerance): a design asks for the equilibria
+        of the same grids at every try, and the Newton method is deterministic, so a
+        repeated query returns copies of the first answer (the same bits).
     """
 
     spec: PlantSpec
@@ -56,6 +64,9 @@ class Plant:
     h: ca.Function
     jac: ca.Function
     closed_form: ca.Function | None
+    steady_cache: dict[tuple[bytes, tuple[int, ...], float], SteadyStates] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
 
     @property
     def n(self) -> int:
@@ -325,7 +336,19 @@ def steady_state(plant: Plant, ys: np.ndarray, *, tol: float = 1e-10) -> SteadyS
         us = np.asarray(us, dtype=float).T.reshape(N, plant.m)
         res = steady_state_residual(plant, ys, xs, us)
         return SteadyStates(xs, us, res, res <= 1e-8 * scale, "closed form")
-    return _newton_steady_state(plant, ys, tol=tol)
+    key = (ys.tobytes(), ys.shape, float(tol))
+    hit = plant.steady_cache.get(key)
+    if hit is None:
+        hit = _newton_steady_state(plant, ys, tol=tol)
+        while len(plant.steady_cache) >= STEADY_CACHE_SIZE:
+            plant.steady_cache.pop(next(iter(plant.steady_cache)))
+        plant.steady_cache[key] = hit
+    return _copy_steady(hit)
+
+
+def _copy_steady(s: SteadyStates) -> SteadyStates:
+    """A copy of ``s`` whose arrays the caller may change (the cache keeps its own)."""
+    return SteadyStates(s.x.copy(), s.u.copy(), s.residual.copy(), s.ok.copy(), s.method)
 
 
 def steady_state_equations(plant: Plant) -> ca.Function:

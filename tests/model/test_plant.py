@@ -91,6 +91,35 @@ def test_newton_steady_state_without_closed_form(spec) -> None:
     np.testing.assert_allclose(ss.u, q[feasible], atol=1e-7)
 
 
+def test_a_repeated_steady_state_query_is_answered_from_the_cache(spec, monkeypatch) -> None:
+    from rnmpct_cli.model import plant as plant_module
+
+    bare = build_plant(replace(spec, steady_state=None))
+    ys = np.random.default_rng(4).uniform(0.5, 0.9, (12, 2))
+    first = steady_state(bare, ys)
+    calls: list[int] = []
+    newton = plant_module._newton_steady_state
+    monkeypatch.setattr(
+        plant_module,
+        "_newton_steady_state",
+        lambda p, y, tol: calls.append(y.shape[0]) or newton(p, y, tol=tol),
+    )
+    first.x[:] = np.nan  # the caller's copy: the cache keeps its own
+    again = steady_state(bare, ys)
+    assert calls == []
+    x, q = four_tank_steady_state(ys)
+    np.testing.assert_allclose(again.x, x, atol=1e-8)
+    np.testing.assert_allclose(again.u, q, atol=1e-7)
+    # another grid, or another tolerance, is solved anew; a new plant has its own cache
+    steady_state(bare, ys[:5])
+    steady_state(bare, ys, tol=1e-9)
+    steady_state(build_plant(replace(spec, steady_state=None)), ys)
+    assert calls == [5, 12, 12]
+    for k in range(plant_module.STEADY_CACHE_SIZE + 3):
+        steady_state(bare, ys[: 1 + k % 12] + 1e-3 * k)
+    assert len(bare.steady_cache) == plant_module.STEADY_CACHE_SIZE
+
+
 def test_linearise_matches_jac(plant) -> None:
     x = np.array([[0.6, 0.6, 0.6, 0.6], [0.4, 0.8, 0.5, 0.9]])
     u = np.array([[1.5, 2.0], [1.0, 3.0]])
