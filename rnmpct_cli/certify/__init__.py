@@ -11,7 +11,8 @@ Modules
 * ``interval``: the interval evaluator of CasADi SX graphs;
 * ``native``: its tape interpreter compiled to C (the same values bit for bit, within a
   few ulps after ``exp``, ``log`` and powers; built once per machine; the numpy
-  interpreter without a C compiler);
+  interpreter without a C compiler); ``native_affine``: the affine ∩ natural interpreter
+  of ``affine`` compiled to C in the same way;
 * ``forms``: mean-value and second-order Taylor enclosures;
 * ``bnb``: the branch-and-bound driver every search below uses;
 * ``branch_and_bound``: ``sup |g_k|`` over a box (Assumption 1, Lipschitz tables);

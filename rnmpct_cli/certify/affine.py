@@ -34,11 +34,14 @@ intervals (so an enclosure that the affine form keeps away from a pole is not fl
 
 from __future__ import annotations
 
+import functools
+
 import casadi as ca
 import numpy as np
 
 from . import interval as iv
 from .interval import IntervalEvaluator, IntervalResult
+from .native_affine import AffineTape, affine_library
 from .rounding import BoolArray, FloatArray, down, up
 
 __all__ = ["AffineEvaluator"]
@@ -162,13 +165,28 @@ class AffineEvaluator:
             raise ValueError("the affine evaluator takes functions of one input")
         self.d = self.tape.total_in
 
-    def evaluate_flat_detailed(self, lo: FloatArray, hi: FloatArray) -> IntervalResult:
+    @functools.cached_property
+    def _native(self) -> AffineTape | None:
+        """The tape for the compiled interpreter of :mod:`.native_affine`, if it has one and
+        the interpreter is there."""
+        if affine_library() is None:
+            return None
+        return AffineTape.of(self.tape)
+
+    def evaluate_flat_detailed(
+        self, lo: FloatArray, hi: FloatArray, *, native: bool = True
+    ) -> IntervalResult:
         """Enclosures of every output nonzero over the boxes, with domain and pole flags.
 
         Parameters
         ----------
         lo, hi : numpy.ndarray
             Shape (N, d): the boxes (finite).
+        native : bool, optional
+            Use the compiled interpreter of :mod:`.native_affine` where it is available and
+            runs every instruction of the tape (default); False: the numpy interpreter.
+            Both give the same values, bit for bit except after library functions
+            (``exp``, ``log``, powers, ``sin``, ``cos``: within a few ulps, both sound).
 
         Returns
         -------
@@ -180,6 +198,12 @@ class AffineEvaluator:
         hi = np.atleast_2d(np.asarray(hi, dtype=float))
         n = lo.shape[0]
         k = self.tape.total_out
+        tape = self._native if native else None
+        if tape is not None:
+            dll = affine_library()
+            got = None if dll is None else tape.run(dll, lo, hi)
+            if got is not None:
+                return IntervalResult(lo=got[0], hi=got[1], domain=got[2], singular=got[3])
         out = IntervalResult(
             lo=np.zeros((n, k)),
             hi=np.zeros((n, k)),

@@ -482,18 +482,21 @@ int rnmpct_tape_run(int n_steps, const int *op, const int *o, const int *a, cons
 """
 
 
-def _library_path(cc: str) -> Path:
-    key = hashlib.sha256("\0".join([C_SOURCE, cc, *CFLAGS]).encode()).hexdigest()[:24]
-    return cache_dir() / f"rnmpct_tape_{key}.so"
+def _library_path(cc: str, source: str = C_SOURCE, stem: str = "rnmpct_tape") -> Path:
+    """The cached library of ``source``: named by the SHA-256 of the source, the compiler
+    and :data:`CFLAGS`."""
+    key = hashlib.sha256("\0".join([source, cc, *CFLAGS]).encode()).hexdigest()[:24]
+    return cache_dir() / f"{stem}_{key}.so"
 
 
-def _build(lib: Path, cc: str, timeout: float = 120.0) -> bool:
-    """Compile :data:`C_SOURCE` into ``lib`` (atomically); False on any failure."""
+def _build(lib: Path, cc: str, timeout: float = 120.0, source: str = C_SOURCE) -> bool:
+    """Compile ``source`` (:data:`C_SOURCE`) into ``lib`` (atomically); False on any
+    failure."""
     try:
         lib.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=lib.parent, prefix=".build-") as tmp:
             c_file = Path(tmp) / "rnmpct_tape.c"
-            c_file.write_text(C_SOURCE)
+            c_file.write_text(source)
             out = Path(tmp) / lib.name
             subprocess.run(
                 [cc, *CFLAGS, str(c_file), "-o", str(out), "-lm"],
