@@ -199,7 +199,7 @@ class AffineEvaluator:
         n = lo.shape[0]
         k = self.tape.total_out
         tape = self._native if native else None
-        if tape is not None:
+        if tape is not None and lo.shape == hi.shape == (n, self.d):
             dll = affine_library()
             got = None if dll is None else tape.run(dll, lo, hi)
             if got is not None:
