@@ -12,7 +12,8 @@ baseline), then on, in this process:
   bit (and how many entries differ otherwise: its tape holds ``exp``, a library function);
 * ``design all configs/four_tank.yaml`` (``design_all``): wall and CPU seconds, the ratio,
   and whether the two designs agree bit for bit (timings aside; its tapes hold ``sqrt``
-  only, correctly rounded: they must).
+  only, correctly rounded: they must);
+* with ``--vdv-design``: ``design all`` of the scaled Van de Vusse spec, the same figures.
 
 Also the affine tapes themselves: seconds of one evaluation of random boxes of the Van de
 Vusse Lipschitz tape by each interpreter and whether they agree bit for bit.
@@ -164,6 +165,12 @@ def van_de_vusse(scale: float) -> None:
             print(f"  {name} (numpy):", np.array2string(x, precision=6))
 
 
+def van_de_vusse_design(scale: float) -> None:
+    spec = scaled_spec(load_spec(ROOT / "configs" / "corpus" / "van_de_vusse.yaml"), scale)
+    a, b = _compare(f"Van de Vusse design all (w̄ x {scale})", lambda: design_all(spec))
+    print(f"  designs (and logs) bit for bit, timings aside: {_same(a, b)}")
+
+
 def four_tank() -> None:
     spec = load_spec(ROOT / "configs" / "four_tank.yaml")
     a, b = _compare("four-tank design all", lambda: design_all(spec))
@@ -175,6 +182,9 @@ def main() -> None:
     parser.add_argument("--scale", type=float, default=0.03, help="scale of the Van de Vusse w̄")
     parser.add_argument("--skip-vdv", action="store_true")
     parser.add_argument("--skip-four-tank", action="store_true")
+    parser.add_argument(
+        "--vdv-design", action="store_true", help="also design all of the scaled Van de Vusse"
+    )
     args = parser.parse_args()
     global _CLOCK
     _CLOCK = _AffineClock()
@@ -189,6 +199,8 @@ def main() -> None:
         van_de_vusse(args.scale)
     if not args.skip_four_tank:
         four_tank()
+    if args.vdv_design:
+        van_de_vusse_design(args.scale)
     print(f"load after: {os.getloadavg()}")
 
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from rnmpct_cli.certify import affine, native, native_affine
+from rnmpct_cli.certify import interval as iv
 from rnmpct_cli.certify.affine import AffineEvaluator
 from rnmpct_cli.certify.interval import IntervalEvaluator
 from rnmpct_cli.certify.native_affine import (
@@ -190,5 +191,29 @@ def test_tapes_without_a_c_rule_keep_numpy(dll) -> None:
     ev = AffineEvaluator(fun)
     assert ev._native is None
     lo, hi = check_boxes(np.random.default_rng(2), 50, 2)
+    got, want = _both(ev, lo, hi)
+    assert _exact(got, want)
+
+
+def test_an_assignment_in_the_tape_is_bit_for_bit_numpy(dll) -> None:
+    # CasADi rarely emits OP_ASSIGN for SX graphs: insert one (in place, and into a fresh
+    # slot read later) after every product of a small tape
+    z = ca.SX.sym("z", 3)
+    fun = ca.Function("a", [z], [ca.vertcat(z[0] * z[1] + z[2], (z[0] - z[2]) * z[1] * z[0])])
+    ev = AffineEvaluator(fun)
+    tape = ev.tape
+    steps = []
+    extra = tape.n_work
+    for st in tape._steps:
+        steps.append(st)
+        if st[0] == iv._S_BINARY:
+            o = st[2]
+            steps.append((iv._S_ASSIGN, None, extra, o, -1, 0.0, np.array(0.0), ca.OP_ASSIGN, None))
+            steps.append((iv._S_ASSIGN, None, o, extra, -1, 0.0, np.array(0.0), ca.OP_ASSIGN, None))
+    tape._steps = steps
+    tape.n_work = extra + 1
+    assert "assign" in {s[0] for s in tape.native_steps()}
+    assert ev._native is not None
+    lo, hi = check_boxes(np.random.default_rng(4), 300, 3)
     got, want = _both(ev, lo, hi)
     assert _exact(got, want)
