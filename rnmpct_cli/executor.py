@@ -160,14 +160,15 @@ def fingerprint(*parts: Any) -> str:
 def environment() -> tuple[tuple[str, str], ...]:
     """What the results of a piece depend on besides its inputs, as ``(name, version)``
     pairs: the Python implementation and version, this package, :data:`PACKAGES`, and
-    whether the compiled interval interpreter runs here (with its library-function rules)
-    (cached per process).
+    whether the compiled interval and affine interpreters run here (with their
+    library-function rules) (cached per process).
 
     Returns
     -------
     tuple of (str, str)
     """
     from .certify.native import libm_rules_ok, native_library
+    from .certify.native_affine import affine_libm_ok, affine_library
 
     pairs = [
         ("python", f"{platform.python_implementation()} {platform.python_version()}"),
@@ -181,6 +182,10 @@ def environment() -> tuple[tuple[str, str], ...]:
     native = native_library() is not None
     pairs.append(("native interval interpreter", "yes" if native else "no"))
     pairs.append(("native library-function rules", "yes" if native and libm_rules_ok() else "no"))
+    aff = affine_library() is not None
+    pairs.append(("native affine interpreter", "yes" if aff else "no"))
+    aff_libm = aff and affine_libm_ok()
+    pairs.append(("native affine library-function rules", "yes" if aff_libm else "no"))
     return tuple(pairs)
 
 
