@@ -364,7 +364,12 @@ def next_attempt(
       (``design.invariance_retry: capacity``, :func:`~.invariance_gain.invariance_gain`):
       that pair at the horizon its score assumed, with the same region.
     * The certified y-box bounds fail at every level of the scan (``NOT_CERTIFIED``,
-      :mod:`.certified`; the sampled checks passed): the candidate region shrunk about its
+      :mod:`.certified`; the sampled checks passed) and K, P chosen for the invariance are
+      given (``design.invariance_retry: capacity``): that pair at the try's horizon and
+      region (the sampled checks held there; the pair's smaller inflation of Ω against
+      the room leaves the y-box bounds the linear gap ``κ² − ‖M(y)‖²`` they need).
+    * The certified y-box bounds fail at every level of the scan (``NOT_CERTIFIED``) and
+      no pair is given: the candidate region shrunk about its
       centre by ``shrink`` with the next ζ of the list (after the last, the first again),
       same horizon. Those bounds need a linear gap ``κ² − ‖M(y)‖²`` that the remainder over
       the hull of Ω does not use up: ζ changes K, P, ``‖M‖`` and the inflation c of Ω
@@ -405,7 +410,8 @@ def next_attempt(
     horizon : int or None
         The horizon diagnosed after an ``INVARIANCE`` failure (None: not diagnosed).
     given : InvarianceGain or None
-        K and P chosen after an ``INVARIANCE`` failure (None: not chosen).
+        K and P chosen after an ``INVARIANCE`` or ``NOT_CERTIFIED`` failure (None: not
+        chosen).
 
     Returns
     -------
@@ -415,6 +421,8 @@ def next_attempt(
     """
     if reason is DesignFailure.INVARIANCE and given is not None:
         return replace(att, given=given, horizon=given.horizon)
+    if reason is DesignFailure.NOT_CERTIFIED and given is not None:
+        return replace(att, given=given)
     if reason is DesignFailure.INVARIANCE and horizon is not None and horizon != att.horizon:
         return replace(att, horizon=horizon)
     att = replace(att, given=None)
@@ -520,16 +528,21 @@ def _zeta_after_lmi_failure(spec: PlantSpec, plant: Plant, report: Report) -> fl
 
 
 def _gain_after_invariance(
-    design: Design, plant: Plant, zetas: tuple[float, ...], report: Report
+    design: Design,
+    plant: Plant,
+    zetas: tuple[float, ...],
+    report: Report,
+    why: str = "Ass. 7.5 fails",
 ) -> InvarianceGain | None:
-    """After ``INVARIANCE``: K, P of :func:`~.invariance_gain.invariance_gain` (reported), or
-    None when it finds none better than the try's."""
+    """After ``INVARIANCE`` (or ``NOT_CERTIFIED``, ``why`` says which): K, P of
+    :func:`~.invariance_gain.invariance_gain` (reported), or None when it finds none better
+    than the try's."""
     got = invariance_gain(design, plant, zetas)
     if got is None:
-        report("  diagnosis: Ass. 7.5 fails; no K, P chosen for the invariance scores better")
+        report(f"  diagnosis: {why}; no K, P chosen for the invariance scores better")
         return None
     report(
-        f"  diagnosis: Ass. 7.5 fails; K, P chosen for the invariance at zeta = {got.zeta:.4g} "
+        f"  diagnosis: {why}; K, P chosen for the invariance at zeta = {got.zeta:.4g} "
         f"hold the linearised condition up to {got.score:.3g} x w_bar at N_p = {got.horizon} "
         f"(the try's: {got.base_score:.3g} x)"
     )
@@ -578,7 +591,10 @@ def design_all(
     iteration at once. With a ``level_scan``, a try that passes its checks is then scanned
     (:mod:`.certified`): kept when the scan does not apply or certifies its level, its level
     lowered to the certified one of the scan, or failed (``NOT_CERTIFIED``) when the scan
-    certifies none.
+    certifies none; after the first such failure, with ``design.invariance_retry: capacity``
+    (and K, P not fixed by the spec), the next try takes K and P chosen for the invariance
+    at the same horizon and region (:func:`next_attempt`; once per call, shared with the
+    ``INVARIANCE`` retry).
 
     Parameters
     ----------
@@ -672,13 +688,19 @@ def design_all(
             )
             if on_failure is not None:
                 on_failure(last_error.reason)
+            retry = opts.invariance_retry
+            capacity = retry is InvarianceRetry.CAPACITY and not chosen and t.K is None
             if last_error.reason is DesignFailure.INVARIANCE:
-                retry = opts.invariance_retry
-                if retry is InvarianceRetry.CAPACITY and not chosen and t.K is None:
+                if capacity:
                     chosen = True  # once: its score does not depend on the try's ζ
                     given = _gain_after_invariance(d, plant, att.zetas, report)
                 if given is None and retry is not InvarianceRetry.ZETA:
                     horizon = _horizon_after_invariance(d, plant, opts.max_horizon, report)
+            elif last_error.reason is DesignFailure.NOT_CERTIFIED and capacity:
+                chosen = True
+                given = _gain_after_invariance(
+                    d, plant, att.zetas, report, "the y-box bounds fail at every level"
+                )
         except DesignError as exc:
             log.append(what + f": {exc}")
             report(f"  {exc}")

@@ -13,6 +13,7 @@ from conftest import CONFIGS
 
 from rnmpct_cli.design import pipeline
 from rnmpct_cli.design.certified import CertifiedLevel, CertifiedOutcome
+from rnmpct_cli.design.invariance_gain import InvarianceGain
 from rnmpct_cli.design.level import CERTIFIED_STATUS
 from rnmpct_cli.design.pipeline import (
     CERTIFIED_CHECK,
@@ -26,7 +27,7 @@ from rnmpct_cli.design.pipeline import (
 from rnmpct_cli.design.setpoints import steady_margins
 from rnmpct_cli.errors import DesignError, DesignFailure, SpecError
 from rnmpct_cli.model.plant import build_plant, steady_state
-from rnmpct_cli.model.spec import load_spec
+from rnmpct_cli.model.spec import InvarianceRetry, load_spec
 from rnmpct_cli.sim import simulate, spec_schedule, summary
 from rnmpct_cli.verify import Evidence, failed_checks, verify_design
 
@@ -159,13 +160,87 @@ def test_design_all_asks_its_check_and_retries_on_failure(cheap_spec) -> None:
     np.testing.assert_array_equal(plain.gain.K, seen[0].gain.K)  # deterministic
 
 
+def test_after_a_failed_certified_scan_a_given_pair_keeps_horizon_and_region() -> None:
+    """NOT_CERTIFIED with K, P chosen for the invariance: that pair at the same horizon,
+    region and zeta index (the INVARIANCE retry takes the pair's horizon instead)."""
+    pair = InvarianceGain(np.zeros((1, 2)), np.eye(2), 0.7, 1, 2.0, 1.0, (0.7,), (2.0,))
+    att = _attempt(1, horizon=4)
+    nxt = next_attempt(att, DesignFailure.NOT_CERTIFIED, 1, 0.5, 12, given=pair)
+    assert nxt.given is pair and (nxt.zeta_index, nxt.horizon, nxt.tube) == (1, 4, True)
+    np.testing.assert_array_equal(nxt.region[0], REGION[0])
+    np.testing.assert_array_equal(nxt.region[1], REGION[1])
+    inv = next_attempt(att, DesignFailure.INVARIANCE, 1, 0.5, 12, given=pair)
+    assert inv.given is pair and inv.horizon == 1
+    # refused again with the pair: the pair is dropped, the region shrinks, the next zeta
+    again = next_attempt(nxt, DesignFailure.NOT_CERTIFIED, 2, 0.5, 12)
+    assert again.given is None and again.zeta_index == 0
+    np.testing.assert_allclose(again.region[0], [0.45, 0.65])
+
+
+def _never_then_when(rule):
+    """A level scan that certifies a try's sampled level only when ``rule(design)``."""
+    scans = []
+
+    def scan(design, plant):
+        scans.append(design)
+        rho = design.level.rho
+        if rule(design):
+            return CertifiedLevel(CertifiedOutcome.HELD, rho, rho, (rho,), 0, 1e-3, 1e-3, 1)
+        return CertifiedLevel(CertifiedOutcome.NONE, 0.0, rho, (rho,), 0, -1.0, -1.0, 1)
+
+    return scans, scan
+
+
+def test_after_a_failed_certified_scan_the_capacity_pair_is_tried(cheap_spec, monkeypatch):
+    """NOT_CERTIFIED with ``design.invariance_retry: capacity`` (the default): the next try
+    takes K and P of ``invariance_gain`` on the refused try (computed once per call) at its
+    horizon and region; when that try is refused too, the region shrinks with the next zeta
+    and the pair is not chosen again."""
+    spec = replace(cheap_spec, design=replace(cheap_spec.design, max_tries=3))
+    assert spec.design.invariance_retry is InvarianceRetry.CAPACITY
+    chosen = []
+    real = pipeline.invariance_gain
+
+    def spy(design, plant, zetas=()):
+        got = real(design, plant, zetas)
+        chosen.append((design, got))
+        return got
+
+    monkeypatch.setattr(pipeline, "invariance_gain", spy)
+    scans, scan = _never_then_when(lambda d: d.gain.source == "invariance")
+    design, log = design_all(spec, check=lambda d, p: [], level_scan=scan)
+    assert len(chosen) == 1 and chosen[0][0] is scans[0]
+    got = chosen[0][1]
+    assert got is not None  # the four-tank has a pair that scores better
+    assert len(scans) == 2 and design is scans[1]
+    assert design.gain.source == "invariance" and design.gain.zeta == got.zeta
+    np.testing.assert_array_equal(design.gain.K, got.K)
+    np.testing.assert_array_equal(design.gain.P, got.P)
+    assert design.horizon == scans[0].horizon
+    sp0, sp1 = scans[0].spec.design.setpoints, design.spec.design.setpoints
+    np.testing.assert_array_equal(sp1.region_min, sp0.region_min)
+    np.testing.assert_array_equal(sp1.region_max, sp0.region_max)
+    assert log[1].endswith("K and P for the invariance: all checks pass")
+
+    chosen.clear()
+    scans, scan = _never_then_when(lambda d: False)
+    kept, log = design_all(spec, check=lambda d, p: [], level_scan=scan)
+    assert len(chosen) == 1 and len(scans) == 3 and kept is scans[0]
+    assert [d.gain.source for d in scans] == ["lmi", "invariance", "lmi"]
+    lo0 = spec.design.setpoints.region_min
+    assert (scans[2].spec.design.setpoints.region_min > lo0).all()
+    assert scans[2].gain.zeta == spec.design.terminal.zeta[1]
+
+
 def test_design_all_retries_after_a_failed_certified_scan_and_lowers_the_level(
     cheap_spec,
 ) -> None:
-    """The certified scan refuses the first try (NOT_CERTIFIED: next zeta, region shrunk)
-    and lowers the level of the second: the design accepted has that level, with its
-    sampled margins re-measured there, and the check ran on it."""
-    spec = replace(cheap_spec, design=replace(cheap_spec.design, max_tries=3))
+    """With ``design.invariance_retry: zeta`` the certified scan refuses the first try
+    (NOT_CERTIFIED: next zeta, region shrunk) and lowers the level of the second: the
+    design accepted has that level, with its sampled margins re-measured there, and the
+    check ran on it."""
+    opts = replace(cheap_spec.design, max_tries=3, invariance_retry=InvarianceRetry.ZETA)
+    spec = replace(cheap_spec, design=opts)
     scans, checked, seen = [], [], []
 
     def scan(design, plant):
