@@ -342,14 +342,17 @@ def linearised_capacity(
 
 
 def invariance_gain(
-    design: Design, plant: Plant, zetas: tuple[float, ...] = ()
+    design: Design,
+    plant: Plant,
+    zetas: tuple[float, ...] = (),
+    grid: tuple[float, ...] = ZETA_GRID,
 ) -> InvarianceGain | None:
     """``(K, P)`` for the largest linearised capacity at ``N_p = 1`` (module doc).
 
     The room is that of the steady output of the try's setpoint grid with the largest
     admissibility slack at ``N_p = 1`` under the try's K (tightened by ``R(1) = L_w w̄``
     and ``|K| R(1)``); F is ``F(0) = L_w w̄``; the LMIs are those of the design (its
-    linearisations, slack and slack rule). Every ζ of ``zetas`` and :data:`ZETA_GRID` is
+    linearisations, slack and slack rule). Every ζ of ``zetas`` and ``grid`` is
     scored by :func:`linearised_capacity`; one whose LMIs fail is skipped.
 
     Parameters
@@ -361,6 +364,9 @@ def invariance_gain(
         The plant.
     zetas : tuple of float
         Further contraction factors to score (the design's candidates).
+    grid : tuple of float
+        The contraction factors scored besides ``zetas`` (default :data:`ZETA_GRID`; each
+        costs one solve of the room LMIs over the design's linearisations).
 
     Returns
     -------
@@ -392,7 +398,7 @@ def invariance_gain(
     base = linearised_capacity(design, plant, g.K, g.P, ys, steady)
     best: tuple[float, float, np.ndarray, np.ndarray] | None = None
     scored: list[tuple[float, float]] = []
-    for z in sorted(set(ZETA_GRID) | {float(v) for v in zetas if 0 < v < 1}):
+    for z in sorted({float(v) for v in grid} | {float(v) for v in zetas if 0 < v < 1}):
         zl = z * (1 - rule.contraction_slack(z, t.lmi_slack))
         try:
             K, P, _, _ = room_gain_lmi(A, B, Qs, Rs, z, zl, room_x, room_u, tb.F[0])

@@ -33,7 +33,7 @@ from .certified import CertifiedOutcome, LevelScan
 from .explain import explain_empty_tubes
 from .gain import design_gain, plant_zetas
 from .horizon import invariance_horizon
-from .invariance_gain import InvarianceGain, invariance_gain
+from .invariance_gain import ZETA_GRID, InvarianceGain, invariance_gain
 from .level import terminal_level
 from .lipschitz import compute_lipschitz
 from .setpoints import Report, setpoint_design, steady_margins
@@ -365,9 +365,10 @@ def next_attempt(
       that pair at the horizon its score assumed, with the same region.
     * The certified y-box bounds fail at every level of the scan (``NOT_CERTIFIED``,
       :mod:`.certified`; the sampled checks passed) and K, P chosen for the invariance are
-      given (``design.invariance_retry: capacity``): that pair at the try's horizon and
-      region (the sampled checks held there; the pair's smaller inflation of Ω against
-      the room leaves the y-box bounds the linear gap ``κ² − ‖M(y)‖²`` they need).
+      given (``design.invariance_retry: capacity``; scored over the try's ζ candidates
+      only, one solve of the room LMIs each): that pair at the try's horizon and region
+      (the sampled checks held there; the pair's smaller inflation of Ω against the room
+      leaves the y-box bounds the linear gap ``κ² − ‖M(y)‖²`` they need).
     * The certified y-box bounds fail at every level of the scan (``NOT_CERTIFIED``) and
       no pair is given: the candidate region shrunk about its
       centre by ``shrink`` with the next ζ of the list (after the last, the first again),
@@ -533,11 +534,12 @@ def _gain_after_invariance(
     zetas: tuple[float, ...],
     report: Report,
     why: str = "Ass. 7.5 fails",
+    grid: tuple[float, ...] = ZETA_GRID,
 ) -> InvarianceGain | None:
     """After ``INVARIANCE`` (or ``NOT_CERTIFIED``, ``why`` says which): K, P of
-    :func:`~.invariance_gain.invariance_gain` (reported), or None when it finds none better
-    than the try's."""
-    got = invariance_gain(design, plant, zetas)
+    :func:`~.invariance_gain.invariance_gain` over ``zetas`` and ``grid`` (reported), or
+    None when it finds none better than the try's."""
+    got = invariance_gain(design, plant, zetas, grid)
     if got is None:
         report(f"  diagnosis: {why}; no K, P chosen for the invariance scores better")
         return None
@@ -699,7 +701,7 @@ def design_all(
             elif last_error.reason is DesignFailure.NOT_CERTIFIED and capacity:
                 chosen = True
                 given = _gain_after_invariance(
-                    d, plant, att.zetas, report, "the y-box bounds fail at every level"
+                    d, plant, att.zetas, report, "the y-box bounds fail at every level", ()
                 )
         except DesignError as exc:
             log.append(what + f": {exc}")

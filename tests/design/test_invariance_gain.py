@@ -148,6 +148,19 @@ def test_the_chosen_pair_scores_by_hand_and_beats_the_tries(failed_try) -> None:
     assert got.base_score < 1.0 or count > 0
 
 
+def test_an_empty_grid_scores_only_the_given_zetas(failed_try) -> None:
+    """``grid=()``: only ``zetas`` are solved; the best of the full grid's scores at those
+    zetas is the same pair (each ζ is scored on its own)."""
+    d, plant = failed_try
+    full = invariance_gain(d, plant)
+    assert full is not None
+    only = invariance_gain(d, plant, (full.zeta, 0.999), grid=())
+    assert only is not None and set(only.zetas) <= {full.zeta, 0.999}
+    assert only.zeta == full.zeta and only.score == full.score
+    np.testing.assert_array_equal(only.K, full.K)
+    assert invariance_gain(d, plant, (), grid=()) is None  # nothing to score
+
+
 def test_the_iteration_designs_with_the_chosen_pair_where_the_horizon_alone_does_not() -> None:
     seen: dict[InvarianceRetry, list[DesignFailure]] = {r: [] for r in InvarianceRetry}
     d, log = design_all(

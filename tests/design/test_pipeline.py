@@ -201,15 +201,17 @@ def test_after_a_failed_certified_scan_the_capacity_pair_is_tried(cheap_spec, mo
     chosen = []
     real = pipeline.invariance_gain
 
-    def spy(design, plant, zetas=()):
-        got = real(design, plant, zetas)
-        chosen.append((design, got))
+    def spy(design, plant, zetas=(), grid=None):
+        got = real(design, plant, zetas, grid)
+        chosen.append((design, got, zetas, grid))
         return got
 
     monkeypatch.setattr(pipeline, "invariance_gain", spy)
     scans, scan = _never_then_when(lambda d: d.gain.source == "invariance")
     design, log = design_all(spec, check=lambda d, p: [], level_scan=scan)
     assert len(chosen) == 1 and chosen[0][0] is scans[0]
+    # scored over the try's candidates only (no grid of further zeta: one LMI solve each)
+    assert chosen[0][2] == tuple(spec.design.terminal.zeta) and chosen[0][3] == ()
     got = chosen[0][1]
     assert got is not None  # the four-tank has a pair that scores better
     assert len(scans) == 2 and design is scans[1]
