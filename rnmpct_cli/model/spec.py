@@ -164,7 +164,9 @@ class InvarianceRetry(Enum):
     instead of the terminal set's volume
     (:func:`~rnmpct_cli.design.invariance_gain.invariance_gain`: the same LMIs, the
     smallest inflation of Ω against the room of the steady state with the most room, ζ by
-    the linearised capacity at N_p = 1), then as ``HORIZON``.
+    the linearised capacity at N_p = 1), then as ``HORIZON``; ``CAPACITY`` also after a try
+    that the certified level scan refuses (``NOT_CERTIFIED``): that pair at the try's
+    horizon and region, ζ among the try's candidates.
     """
 
     ZETA = "zeta"
@@ -685,7 +687,9 @@ SPEC_FIELDS: tuple[SpecField, ...] = (
         "leaves the most admissible setpoints (N_p sets the inflation of Omega and the room), "
         "then the next zeta; 'capacity' first, once, K and P chosen for the invariance (the "
         "same LMIs, the smallest inflation of Omega against the room, zeta by the linearised "
-        "capacity at N_p = 1), then as 'horizon'.",
+        "capacity at N_p = 1), then as 'horizon'; 'capacity' also after a try that the "
+        "certified level scan refuses (NOT_CERTIFIED): that pair at the try's horizon and "
+        "region, zeta among the try's candidates.",
         default=_default(DesignOptions.invariance_retry),
     ),
     SpecField("scenario", "mapping", "The default closed-loop scenario.", default="none"),
