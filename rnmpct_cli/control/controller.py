@@ -27,6 +27,7 @@ too late and falls back as for a failed solve (FALLBACK_DEADLINE).
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -50,6 +51,7 @@ from .types import ControllerOptions, SolveStatus, StepBrief, StepResult, choose
 _MEMO_SIZE = 16
 
 _F64 = np.dtype(np.float64)
+_SOLVED = int(SolveStatus.SOLVED)
 
 
 class _Solve(NamedTuple):
@@ -170,8 +172,11 @@ class TrackingMPC:
         )  # fmt: skip
         o = self.layout.out.slices
         # where _run reads the blocks of the wrapped call's output (looked up once)
+        zl, z0 = self.layout.z.slices, o["z"].start
         self._out_at = (o["z"], o["lam_x"], o["lam_g"], o["x_s"], o["u_s"],
-                        o["violation"].start, o["cost"].start, o["u0"], o["x_pred"])  # fmt: skip
+                        o["violation"].start, o["cost"].start, o["u0"], o["x_pred"],
+                        slice(z0 + zl["v"].start, z0 + zl["v"].stop),
+                        slice(z0 + zl["y_s"].start, z0 + zl["y_s"].stop))  # fmt: skip
         self._fun_arg: dict[str, np.ndarray] = {}
         self.fail_at = {int(k) for k in fail_at}
         self.timing = _Timing()
@@ -480,7 +485,6 @@ class TrackingMPC:
 
     def _run(self, fun: InPlace) -> _Solve:
         """``fun`` at the input written in ``fun.ins[0]``, unpacked; never raises."""
-        lay = self.layout
         key = fun.ins[0].tobytes() if fun is self._fun_ipopt else None
         t0 = time.perf_counter()
         try:
@@ -489,16 +493,15 @@ class TrackingMPC:
             message = f"solver error: {str(exc).splitlines()[0][:200]}"
             return _failed_solve(time.perf_counter() - t0, message)
         dt = time.perf_counter() - t0
-        o_z, o_lx, o_lg, o_xs, o_us, o_viol, o_cost, o_u0, o_xp = self._out_at
+        o_z, o_lx, o_lg, o_xs, o_us, o_viol, o_cost, o_u0, o_xp, o_v, o_ys = self._out_at
         viol, cost = float(out[o_viol]), float(out[o_cost])
-        finite = bool(np.isfinite(out).all())
+        # a finite sum: every entry finite; else (a NaN, an infinity or an overflow) look
+        finite = math.isfinite(out.sum()) or bool(np.isfinite(out).all())
         if not finite:
             viol = float("inf")
         z = out[o_z]
-        zl = lay.z.slices
-        v = z[zl["v"]].reshape(self.N, self.m).copy()
-        xp = out[o_xp].reshape(self.N + 1, self.n)
-        plan = Plan(v, z[zl["y_s"]].copy(), out[o_xs], out[o_us], xp)
+        v = out[o_v].reshape(self.N, self.m)  # out is this call's own copy: views suffice
+        plan = Plan(v, out[o_ys], out[o_xs], out[o_us], out[o_xp].reshape(self.N + 1, self.n))
         ok = success and finite and viol <= self.options.violation_tol
         return _Solve(ok, success, z, out[o_lx], out[o_lg], plan, viol, cost, out[o_u0], iters,
                       dt, message)  # fmt: skip
@@ -528,6 +531,14 @@ class TrackingMPC:
             guess = self._guess(x)
             guess_z = guess[0]
             sol = self._call(self._fun, guess, x, y_t)
+        return self._settle(sol, guess_z, rescue, x, y_t)
+
+    def _settle(
+        self, sol: _Solve, guess_z: np.ndarray, rescue: bool, x: np.ndarray, y_t: np.ndarray
+    ) -> tuple[_Solve, SolveStatus, int, float, str]:
+        """The rest of :meth:`_solve` after its first call ``sol`` (from the guess whose
+        primal part is ``guess_z``): the status a failure would have, the fresh SQP instance
+        after an evaluation error and the IPOPT rescue (when ``rescue``)."""
         iters, dt, msg = sol.iterations, sol.seconds, sol.message
         reason = (
             SolveStatus.FALLBACK_CONSTRAINT_VIOLATION
@@ -704,6 +715,53 @@ class TrackingMPC:
         """
         return self._step(x, y_t, None, None, True)
 
+    def _step_into(
+        self, x: np.ndarray, y_t: np.ndarray, u_out: np.ndarray, ys_out: np.ndarray
+    ) -> tuple[int, int, float]:
+        """:meth:`step_brief` writing ``u`` into ``u_out`` (m,) and ``y_s`` into ``ys_out``
+        (p,); returns ``(status, iterations, solve_time)`` (the status as an int).
+
+        The per-sample call of :func:`rnmpct_cli.sim.simulate`: the same solve, the same
+        state changes and the same values as :meth:`step_brief`. The usual sample (a
+        previous plan, finite float inputs, no injected failure, the warm-started solve
+        accepted) goes straight from the solver's output to the arrays; any other goes
+        through :meth:`_step` (after the solve: :meth:`_settle`, :meth:`_conclude`).
+        """
+        if (
+            self._plan is None
+            or self._z is None
+            or self._force
+            or self._k in self.fail_at
+            or type(x) is not np.ndarray
+            or type(y_t) is not np.ndarray
+            or x.dtype != _F64
+            or y_t.dtype != _F64
+            or x.shape != (self.n,)
+            or y_t.shape != (self.p,)
+            # finite dot products: every entry finite (a NaN or an infinity, or an
+            # overflow, makes them non-finite; then _checked_input decides)
+            or not math.isfinite(float(x @ x) + float(y_t @ y_t))
+        ):
+            res = self._step(x, y_t, None, None, True)
+        else:
+            t_step = time.perf_counter()
+            self._k += 1
+            sol = self._call_warm(x, y_t)
+            if sol.ok:
+                self.timing.solve.append(sol.seconds)
+                plan = self._adopt(sol)
+                np.maximum(sol.u, self.data.u_min, out=u_out)  # clip to U, as _conclude
+                np.minimum(u_out, self.data.u_max, out=u_out)
+                ys_out[:] = plan.y_s
+                self.timing.step.append(time.perf_counter() - t_step)
+                return _SOLVED, sol.iterations, sol.seconds
+            rescue = self.options.rescue_with_ipopt and self.options.solver != "ipopt"
+            sol, reason, iters, dt, msg = self._settle(sol, self._fun_arg["z"], rescue, x, y_t)
+            res = self._conclude(sol, reason, iters, dt, msg, x, y_t, t_step, True)
+        u_out[:] = res.u
+        ys_out[:] = res.y_s
+        return int(res.status), res.iterations, res.solve_time
+
     def _step(
         self,
         x: np.ndarray,
@@ -739,6 +797,22 @@ class TrackingMPC:
                     f"{msg}; solve took {1e3 * dt:.3g} ms, over its budget of "
                     f"{1e3 * budget:.3g} ms: point discarded"
                 )
+        return self._conclude(sol, reason, iters, dt, msg, x, y_t, t_step, brief)
+
+    def _conclude(
+        self,
+        sol: _Solve | None,
+        reason: SolveStatus,
+        iters: int,
+        dt: float,
+        msg: str,
+        x: np.ndarray,
+        y_t: np.ndarray,
+        t_step: float,
+        brief: bool,
+    ) -> StepResult | StepBrief:
+        """The end of :meth:`_step` once the solve (``sol``, None: discarded) is decided:
+        adopt it, or fall back (status ``reason``), or the safe action."""
         self.timing.solve.append(dt)
         if sol is not None and sol.ok:
             plan = self._adopt(sol)

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import contextlib
 import enum
+import functools
 import hashlib
 import os
 import shutil
@@ -77,7 +78,13 @@ class InPlace:
         self._buf: Any = None
         if dense:
             self._buf, self._eval = fun.buffer()
-            self._ret = self._buf.ret
+            # the buffer's methods without their Python wrappers (a frame less a call)
+            raw = getattr(ca, "_casadi", None)
+            if hasattr(raw, "FunctionBuffer_ret") and hasattr(raw, "FunctionBuffer_stats"):
+                self._ret = functools.partial(raw.FunctionBuffer_ret, self._buf)
+                self._stats = functools.partial(raw.FunctionBuffer_stats, self._buf)
+            else:  # pragma: no cover - another CasADi build
+                self._ret, self._stats = self._buf.ret, self._buf.stats
             for i, a in enumerate(self.ins):
                 self._buf.set_arg(i, memoryview(a))
             for i, a in enumerate(self.outs):
@@ -100,7 +107,7 @@ class InPlace:
 
     def stats(self) -> dict[str, Any]:
         """The statistics of the last evaluation (a solver's ``success``, ``iter_count``)."""
-        return self._buf.stats() if self._buf is not None else self.fun.stats()
+        return self._stats() if self._buf is not None else self.fun.stats()
 
 
 @contextlib.contextmanager

@@ -71,14 +71,10 @@ def simulate(
     h_eval, f_eval = InPlace(plant.h), InPlace(plant.f)
     (hx, hu), (hy,) = h_eval.ins, h_eval.outs
     (fx, fu, fw), (fn,) = f_eval.ins, f_eval.outs
-    step = ctrl.step_brief  # step() without the full result: the same values
+    # step_brief() writing u and y_s into the rows of U and YS: the same values
+    step = ctrl._step_into
     for k in range(T):
-        res = step(X[k], y_t[k])
-        U[k] = res.u
-        YS[k] = res.y_s
-        status[k] = int(res.status)
-        st[k] = res.solve_time
-        it[k] = res.iterations
+        status[k], it[k], st[k] = step(X[k], y_t[k], U[k], YS[k])
         hx[:] = fx[:] = X[k]
         hu[:] = fu[:] = U[k]
         fw[:] = w[k]
