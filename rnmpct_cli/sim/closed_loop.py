@@ -33,7 +33,8 @@ def simulate(
     """One closed-loop run of the robust MPC for tracking on the true plant.
 
     For ``k = 0..T−1``: ``u[k] = controller(x[k], y_t[k])`` (:meth:`TrackingMPC.step_brief`),
-    ``y[k] = h(x[k], u[k])`` and ``x[k+1] = f(x[k], u[k], w[k])``.
+    ``y[k] = h(x[k], u[k])`` and ``x[k+1] = f(x[k], u[k], w[k])`` (the outputs at the end,
+    one evaluation of ``plant.h``).
 
     Parameters
     ----------
@@ -61,28 +62,49 @@ def simulate(
     ctrl.reset()
     X = np.zeros((T + 1, n))
     U = np.zeros((T, m))
-    Y = np.zeros((T, p))
     YS = np.zeros((T, p))
     status = np.zeros(T, dtype=np.int64)
     st = np.zeros(T)
     it = np.zeros(T, dtype=np.int64)
     X[0] = np.asarray(x0, dtype=float).reshape(-1)
-    # the plant evaluated in place (InPlace): no numpy <-> DM conversions, same values
-    h_eval, f_eval = InPlace(plant.h), InPlace(plant.f)
-    (hx, hu), (hy,) = h_eval.ins, h_eval.outs
+    # the true plant evaluated in place (InPlace): no numpy <-> DM conversions, same values
+    f_eval = InPlace(plant.f)
     (fx, fu, fw), (fn,) = f_eval.ins, f_eval.outs
     # step_brief() writing u and y_s into the rows of U and YS: the same values
     step = ctrl._step_into
     for k in range(T):
         status[k], it[k], st[k] = step(X[k], y_t[k], U[k], YS[k])
-        hx[:] = fx[:] = X[k]
-        hu[:] = fu[:] = U[k]
+        fx[:] = X[k]
+        fu[:] = U[k]
         fw[:] = w[k]
-        h_eval()
         f_eval()
-        Y[k] = hy
         X[k + 1] = fn
+    Y = _outputs(plant, X[:-1], U)
     return RunResult(X, U, Y, YS, y_t, w.copy(), status, st, it, name)
+
+
+def _outputs(plant: Plant, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The outputs ``y[k] = h(x[k], u[k])`` of a run, in one evaluation of ``plant.h``.
+
+    ``plant.h`` called on the columns of ``x.T`` and ``u.T`` at once (CasADi evaluates it
+    column by column, the same operations as one call per sample: the same values, bit for
+    bit).
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant.
+    x : (T, n) states.
+    u : (T, m) inputs.
+
+    Returns
+    -------
+    (T, p) array.
+    """
+    if x.shape[0] == 0:
+        return np.zeros((0, plant.p))
+    y = np.asarray(plant.h(x.T, u.T), dtype=float).reshape(plant.p, x.shape[0])
+    return np.ascontiguousarray(y.T)
 
 
 __all__ = ["simulate"]
