@@ -44,7 +44,14 @@ from .jit import BackgroundCompile, CompileState, InPlace, quiet_stdout
 from .layout import OcpLayout, shift_stages
 from .ocp import OcpData, build_nlp
 from .projection import project_to_polytope
-from .solver import Phase1, derivative_functions, make_solver, raw_derivatives, wrap_step
+from .solver import (
+    Phase1,
+    derivative_functions,
+    make_solver,
+    raw_derivatives,
+    raw_objective,
+    wrap_step,
+)
 from .types import ControllerOptions, SolveStatus, StepBrief, StepResult, choose_shooting
 
 #: IPOPT cold starts remembered by :meth:`TrackingMPC._call` (the oldest is dropped).
@@ -186,11 +193,17 @@ class TrackingMPC:
         self.nlp = build_nlp(self.data, self.plant, self.layout)
         hess, jac = raw_derivatives(self.nlp, self.options)
         # the check is compiled with the derivatives (one library): every step evaluates it
-        # inside the wrapped call (four-tank: 15 -> 3.4 us a call, the same values)
-        funs = [hess, jac, self._checker.function]
+        # inside the wrapped call (four-tank: 15 -> 3.4 us a call, the same values); so is
+        # the problem function sqpmethod evaluates in its line search (18 -> 3 us a call),
+        # with its reverse derivative (the library's adj1_nlp_fg: sqpmethod builds the
+        # gradient of the Lagrangian from it, never evaluated in a solve)
+        fg = raw_objective(self.nlp, self.options)
+        funs = [hess, jac, self._checker.function, fg, fg.reverse(1)]
         self._compile = BackgroundCompile(funs) if self.options.compile else None
         fast = self._compile.result() if self._compile is not None else None
         self._derivatives = derivative_functions(*(fast or funs)[:2], self.layout)
+        if fast is not None:
+            self._derivatives = derivative_functions(*fast[:2], self.layout, fg=fast[3])
         if fast is not None:
             self._checker = PlanChecker(fast[2], self.N, self.n)
         self.compiled = fast is not None
@@ -238,7 +251,7 @@ class TrackingMPC:
         fast = self._compile.result(wait=wait)
         if fast is None:
             return False
-        self._derivatives = derivative_functions(*fast[:2], self.layout)
+        self._derivatives = derivative_functions(*fast[:2], self.layout, fg=fast[3])
         self._checker = PlanChecker(fast[2], self.N, self.n)
         self.compiled = True
         self._fun_ipopt = None  # rebuilt on first use, from the compiled functions

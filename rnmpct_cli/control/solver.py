@@ -41,9 +41,32 @@ def raw_derivatives(nlp: Nlp, options: ControllerOptions) -> tuple[ca.Function, 
     return proto.get_function("nlp_hess_l"), proto.get_function("nlp_jac_fg")
 
 
-def derivative_functions(hess: ca.Function, jac: ca.Function, layout: OcpLayout) -> Derivatives:
+def raw_objective(nlp: Nlp, options: ControllerOptions) -> ca.Function:
+    """The function ``nlp_fg (x, p) -> (f, g)`` that ``sqpmethod`` builds from the problem
+    and evaluates at every trial point of its line search, uncompiled (an SX function).
+
+    Compiled (:mod:`.jit`) with its reverse derivative ``fg.reverse(1)`` in the same
+    library (``sqpmethod`` builds the gradient of the Lagrangian from it at construction)
+    and given to :func:`make_solver` as the problem itself (:func:`derivative_functions`),
+    it gives the same values bit for bit; the virtual machine spends about 18 us a call on
+    the four-tank's 1066 instructions.
+
+    Parameters
+    ----------
+    nlp : Nlp
+        The problem.
+    options : ControllerOptions
+        The solver settings (irrelevant to the function).
+    """
+    proto = make_solver("sqpmethod", nlp, options, {"sqpmethod": {}})
+    return proto.get_function("nlp_fg")
+
+
+def derivative_functions(
+    hess: ca.Function, jac: ca.Function, layout: OcpLayout, fg: ca.Function | None = None
+) -> Derivatives:
     """The derivative functions of both solvers from those of :func:`raw_derivatives`
-    (compiled or not).
+    (compiled or not), and the problem function ``fg`` of ``sqpmethod`` (optional).
 
     ``sqpmethod`` evaluates ``hess`` and ``jac`` as they are. IPOPT is given thin wrappers
     of the same two functions (the upper triangle of the Hessian, ``(g, ∂g/∂z)`` and
@@ -58,11 +81,15 @@ def derivative_functions(hess: ca.Function, jac: ca.Function, layout: OcpLayout)
         ``nlp_jac_fg (x, p) -> (f, grad_f, g, jac_g)``.
     layout : OcpLayout
         The layout (sizes of z, g and the parameters).
+    fg : casadi.Function, optional
+        ``nlp_fg (x, p) -> (f, g)`` (:func:`raw_objective`, compiled): ``sqpmethod`` is
+        then built on it instead of the problem's expressions (:func:`make_solver`).
 
     Returns
     -------
     dict
-        ``{"sqpmethod": {...}, "ipopt": {...}}`` (nlpsol options).
+        ``{"sqpmethod": {...}, "ipopt": {...}}`` (nlpsol options), with
+        ``"oracle": {"fg": fg}`` when ``fg`` is given.
     """
     z, p = ca.MX.sym("x", layout.z.size), ca.MX.sym("p", layout.n + layout.p)
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", layout.g.size)
@@ -78,7 +105,10 @@ def derivative_functions(hess: ca.Function, jac: ca.Function, layout: OcpLayout)
         "jac_g": ca.Function("nlp_jac_g", [z, p], [g, jac_g], ["x", "p"], ["g", "jac_g_x"]),
         "grad_f": ca.Function("nlp_grad_f", [z, p], [f, grad_f], ["x", "p"], ["f", "grad_f_x"]),
     }
-    return {"sqpmethod": {"hess_lag": hess, "jac_fg": jac}, "ipopt": ipopt}
+    out = {"sqpmethod": {"hess_lag": hess, "jac_fg": jac}, "ipopt": ipopt}
+    if fg is not None:
+        out["oracle"] = {"fg": fg}
+    return out
 
 
 def solver_problem(nlp: Nlp) -> tuple[dict[str, ca.SX], tuple[np.ndarray, ...]]:
@@ -193,15 +223,19 @@ def make_solver(
     options : ControllerOptions
         Tolerances, iteration limits, QP solver.
     derivatives : dict
-        The derivative functions of each solver (:func:`derivative_functions`).
+        The derivative functions of each solver (:func:`derivative_functions`; with
+        ``"oracle"``, ``sqpmethod`` is built on its function ``fg``).
     """
     problem, _ = solver_problem(nlp)
     if which == "ipopt":
         opts = {**_ipopt_options(options), **derivatives["ipopt"]}
         return ca.nlpsol("rnmpct_ipopt", "ipopt", problem, opts)
     opts = {**_sqp_options(options, nlp.order_z is not None), **derivatives["sqpmethod"]}
+    # the problem as a (compiled) function nlp_fg (x, p) -> (f, g) when there is one: the
+    # same values as the expressions' (raw_objective), evaluated without the SX machine
+    oracle: dict[str, ca.SX] | ca.Function = derivatives.get("oracle", {}).get("fg", problem)
     with jit.quiet_stdout():
-        return ca.nlpsol("rnmpct_sqp", "sqpmethod", problem, opts)
+        return ca.nlpsol("rnmpct_sqp", "sqpmethod", oracle, opts)
 
 
 class Phase1:
@@ -354,6 +388,7 @@ __all__ = [
     "derivative_functions",
     "make_solver",
     "raw_derivatives",
+    "raw_objective",
     "solver_problem",
     "wrap_step",
     "wrapped_problem",
