@@ -27,7 +27,6 @@ too late and falls back as for a failed solve (FALLBACK_DEADLINE).
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -508,8 +507,7 @@ class TrackingMPC:
         dt = time.perf_counter() - t0
         o_z, o_lx, o_lg, o_xs, o_us, o_viol, o_cost, o_u0, o_xp, o_v, o_ys = self._out_at
         viol, cost = float(out[o_viol]), float(out[o_cost])
-        # a finite sum: every entry finite; else (a NaN, an infinity or an overflow) look
-        finite = math.isfinite(out.sum()) or bool(np.isfinite(out).all())
+        finite = bool(np.isfinite(out).all())
         if not finite:
             viol = float("inf")
         z = out[o_z]
@@ -751,9 +749,8 @@ class TrackingMPC:
             or y_t.dtype != _F64
             or x.shape != (self.n,)
             or y_t.shape != (self.p,)
-            # finite dot products: every entry finite (a NaN or an infinity, or an
-            # overflow, makes them non-finite; then _checked_input decides)
-            or not math.isfinite(float(x @ x) + float(y_t @ y_t))
+            or not np.isfinite(x).all()
+            or not np.isfinite(y_t).all()
         ):
             res = self._step(x, y_t, None, None, True)
         else:
