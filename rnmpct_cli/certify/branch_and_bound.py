@@ -55,7 +55,6 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 import numpy.typing as npt
-from scipy import optimize
 
 from ..design.pointwise import PointTape
 from ..executor import Executor, LocalExecutor, Recipe, fingerprint
@@ -495,6 +494,8 @@ def _local_piece(
 ) -> tuple[FloatArray, FloatArray]:
     """L-BFGS-B maximisations of ``|g_j|`` from the start points (S, d) in the box: the
     points found (F, d) and their proven values ``|g_j| ≥`` (F,) (a piece for an executor)."""
+    from scipy import optimize
+
     j, starts, lo, hi, maxiter = item
     out = outputs[j]
     bounds = list(zip(lo.tolist(), hi.tolist(), strict=True))

@@ -46,7 +46,6 @@ from typing import Any, Literal, overload
 import casadi as ca
 import numpy as np
 import numpy.typing as npt
-from scipy import special as _special
 
 from .native import NativeTape, native_library
 from .rounding import BoolArray, FloatArray
@@ -349,6 +348,8 @@ def _tanh(al: _Val, ah: _Val) -> _R:
 
 
 def _erf(al: _Val, ah: _Val) -> _R:
+    from scipy import special as _special
+
     lo, hi = _clip_unit(_dn_lib(_special.erf(al)), _up_lib(_special.erf(ah)))
     return lo, hi, None
 

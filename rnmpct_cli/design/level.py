@@ -18,7 +18,6 @@ from collections.abc import Callable
 
 import casadi as ca
 import numpy as np
-from scipy.optimize import minimize
 
 from ..model.plant import Plant
 from ..sets.ellipsoid import rho_omega
@@ -210,6 +209,8 @@ class TerminalChecker:
     def _local(
         self, xi0: np.ndarray, xs: np.ndarray, us: np.ndarray, s: float, k: int
     ) -> tuple[float, np.ndarray]:
+        from scipy.optimize import minimize
+
         def obj(xi: np.ndarray) -> tuple[float, np.ndarray]:
             out = self.grad(xi, xs, us, s)
             return -float(out[k]), -np.asarray(out[2 + k]).ravel()

@@ -25,7 +25,6 @@ from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
-from scipy.optimize import minimize
 
 from ..errors import DesignError, DesignFailure
 from ..executor import Executor, LocalExecutor, Recipe, fingerprint
@@ -388,6 +387,8 @@ def _refine(
 ) -> tuple[float, np.ndarray, int]:
     """Bounded local maximisations of ``|g_k|`` from the start points (S, d): the best value
     and point (starting from the sampled ``best``, ``arg``) and the number of searches."""
+    from scipy.optimize import minimize
+
     k, starts, best, arg, lo, hi = item
     grad = sm.grad
     bounds = list(zip(lo, hi, strict=True))

@@ -32,8 +32,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import sparse
-from scipy.optimize import linprog
 
 from ..model.plant import Plant
 from .lipschitz import domain_box, eval_chunks, jacobian_blocks, sample_points
@@ -126,6 +124,9 @@ def _perron_vector(M: np.ndarray) -> np.ndarray:
 
 def _growth_lp(At: np.ndarray, Bt: np.ndarray, v: np.ndarray, lam: float) -> np.ndarray | None:
     """The LP of the module doc in scaled coordinates; returns K̃ (m, n) or None."""
+    from scipy import sparse
+    from scipy.optimize import linprog
+
     N, n, _ = At.shape
     m = Bt.shape[2]
     nk, nM = m * n, n * n

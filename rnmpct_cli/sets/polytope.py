@@ -20,8 +20,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linprog
-from scipy.spatial import ConvexHull, HalfspaceIntersection, cKDTree
 
 from ..errors import DesignError, DesignFailure
 
@@ -91,6 +89,8 @@ class Polytope:
     @property
     def volume(self) -> float:
         """Area (p = 2) / volume of the polytope (length for p = 1)."""
+        from scipy.spatial import ConvexHull
+
         if self.vertices.shape[1] == 1:
             return float(self.vertices.max() - self.vertices.min())
         return float(ConvexHull(self.vertices).volume)
@@ -163,6 +163,8 @@ def region_grid(lo: np.ndarray, hi: np.ndarray, k: int) -> np.ndarray:
 
 def halfspace_vertices(A: np.ndarray, b: np.ndarray, interior: np.ndarray) -> np.ndarray:
     """Vertices of the bounded polytope ``{A y ≤ b}`` with a strictly interior point."""
+    from scipy.spatial import ConvexHull, HalfspaceIntersection
+
     if A.shape[1] == 1:
         a = A[:, 0]
         upper = np.min(b[a > 0] / a[a > 0])
@@ -183,6 +185,8 @@ def halfspace_vertices(A: np.ndarray, b: np.ndarray, interior: np.ndarray) -> np
 
 def chebyshev_center(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
     """Centre and radius of the largest ball in ``{A y ≤ b}`` (an LP)."""
+    from scipy.optimize import linprog
+
     norms = np.linalg.norm(A, axis=1)
     p = A.shape[1]
     res = linprog(
@@ -232,6 +236,8 @@ def inner_polytope(
     DesignError
         ``NO_ADMISSIBLE_SETPOINT`` or ``SETPOINT_POLYTOPE``.
     """
+    from scipy.spatial import cKDTree
+
     if not admissible.any():
         raise DesignError(
             "design.setpoints.region: no admissible steady output (steady state inside the "
@@ -280,6 +286,8 @@ def inner_polytope(
 
 def _drop_redundant(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Remove inequalities implied by the others (one LP each)."""
+    from scipy.optimize import linprog
+
     keep = np.ones(len(b), dtype=bool)
     for i in range(len(b)):
         others = keep.copy()

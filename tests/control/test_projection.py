@@ -4,6 +4,11 @@ against independent computations (scipy's NNLS, the enumeration of every active 
 from __future__ import annotations
 
 import itertools
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +16,8 @@ from scipy.optimize import nnls as scipy_nnls
 
 from rnmpct_cli.control import project_to_polytope
 from rnmpct_cli.control.projection import nnls
+
+REFERENCE = Path(__file__).resolve().parents[2] / "artifacts" / "four_tank.h5"
 
 
 def test_nnls_matches_scipy_on_random_problems() -> None:
@@ -78,3 +85,33 @@ def test_an_empty_polytope_is_refused() -> None:
     b = np.array([-1.0, -1.0])  # z <= -1 and z >= 1
     with pytest.raises(ValueError, match="empty"):
         project_to_polytope(A, b, np.eye(1), np.array([0.0]))
+
+
+def test_the_online_controller_never_imports_scipy() -> None:
+    """``import rnmpct_cli``, the CLI module, loading an artifact, a controller's cold
+    start and a projection from outside Y_t run without scipy (its import is about half a
+    second of every ``rnmpct simulate`` and of every process a sweep starts)."""
+    code = textwrap.dedent(
+        f"""
+        import json
+        import sys
+        import rnmpct_cli as rn
+        import rnmpct_cli.cli
+        from rnmpct_cli.control import project_to_polytope
+        from rnmpct_cli.sim.scenarios import spec_schedule
+        d = rn.load_design({str(REFERENCE)!r})
+        ctrl = rn.TrackingMPC(d)
+        y_t = spec_schedule(d.spec)
+        for _ in range(2):
+            ctrl.step(d.spec.scenario.x0, y_t[0])
+        poly = d.setpoints.polytope
+        z = project_to_polytope(poly.A, poly.b, d.spec.T, poly.vertices.max(axis=0) + 1.0)
+        assert (poly.A @ z <= poly.b + 1e-12).all()
+        print(json.dumps(sorted(m for m in sys.modules if m.startswith("scipy."))))
+        """
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=300
+    )
+    loaded = json.loads(out.stdout.strip().splitlines()[-1])
+    assert not [m for m in loaded if m.split(".")[1] in ("optimize", "spatial", "special")]
