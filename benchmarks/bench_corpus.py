@@ -396,6 +396,8 @@ def main() -> None:
             row = run_plant(path, args.attempts)
             row["modes"] = {**results.get(name, {}).get("modes", {}), **row["modes"]}
         for mode in modes:
+            if mode == row.get("construction") and not args.modes_only:
+                continue  # the main search above was this construction's
             m = run_mode(path, mode, args.attempts)
             row.setdefault("modes", {})[mode] = m
             print(f"  {mode}: s*={m['s_star']:.3g} ({m['seconds']:.0f} s)", flush=True)
