@@ -137,6 +137,11 @@ def _chunks(
     return [idx[i : i + size] for i in range(0, len(idx), size)]
 
 
+#: Chunks queued per helper process (:func:`_run_local`): the one it runs and the next, so
+#: that a helper never idles until this process, busy with a chunk of its own, hands over
+#: more (with one, a helper waited about half a chunk per chunk: 1.2 s of a 5.7 s sweep).
+IN_FLIGHT = 2
+
 #: Samples (runs × steps) of a sweep per extra local worker process (:func:`default_workers`).
 SAMPLES_PER_WORKER = 20_000
 
@@ -252,13 +257,14 @@ def run_sweep(
     the helpers are processes forked from this one once its controller is built (on Linux,
     :func:`_pool_context`; they inherit that controller and no thread), else ``spawn``-ed
     ones that build their controller once (pool initializer, cached per process and
-    thread by the design's fingerprint); they take chunks from the front, one in flight
-    each (:func:`_run_local`), and run every chunk they are given; each also watches its parent
-    (:func:`watch_parent`) and ends when the parent dies, even by ``kill -9``, so neither
-    workers nor the multiprocessing resource tracker outlive it. The dask path runs the same
-    :func:`_run_chunk`. Each run starts with :meth:`TrackingMPC.reset`, which gives the
-    solver fresh memory, so the results are bit-for-bit identical across both paths and
-    any chunking, except the wall-clock ``solve_time``.
+    thread by the design's fingerprint); they take chunks from the front,
+    :data:`IN_FLIGHT` queued each (:func:`_run_local`), and run every chunk they are given;
+    each also watches its parent (:func:`watch_parent`) and ends when the parent dies, even
+    by ``kill -9``, so neither workers nor the multiprocessing resource tracker outlive it.
+    The dask path runs the same :func:`_run_chunk`. Each run starts with
+    :meth:`TrackingMPC.reset`, which gives the solver fresh memory, so the results are
+    bit-for-bit identical across both paths and any chunking, except the wall-clock
+    ``solve_time``.
     """
     ref: Any = design_path_or_design
     if isinstance(ref, str | os.PathLike):  # workers may run in another directory
@@ -323,8 +329,10 @@ def _run_local(
     This process (whose imports and controller are ready) runs chunks from the end of the
     list while the helpers (forked with this controller, or spawned: then about a second
     of CPU each before their first chunk, :func:`_pool_context`), once started, take chunks
-    from its front, one chunk in flight per worker, so that no chunk waits for a worker
-    still starting and the tail is at most one chunk. Who runs a chunk changes no result
+    from its front, :data:`IN_FLIGHT` chunks queued per helper (the one it runs and the
+    next: a helper never waits for this process to finish a chunk of its own before it
+    gets more), so that no chunk waits for a worker still starting and the tail is at most
+    :data:`IN_FLIGHT` chunks. Who runs a chunk changes no result
     (every run starts with :meth:`TrackingMPC.reset`).
     """
     pending = collections.deque(chunks)
@@ -342,7 +350,7 @@ def _run_local(
             for f in done:
                 out.extend(f.result())
                 tick(flying.pop(f))
-            while pending and len(flying) < workers - 1:
+            while pending and len(flying) < IN_FLIGHT * (workers - 1):
                 ch = pending.popleft()
                 flying[ex.submit(_run_chunk, ref, ch)] = len(ch)
 
