@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import shlex
 import sys
+import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Annotated, TypeVar
@@ -1057,7 +1058,13 @@ def main(argv: list[str] | None = None) -> None:
 
     args, debug = _split_debug(list(sys.argv[1:] if argv is None else argv))
     try:
-        code = app(args=args, prog_name="rnmpct", standalone_mode=False)
+        with warnings.catch_warnings():
+            # cvxpy warns "Solution may be inaccurate ... Try another solver" when Clarabel
+            # ends at optimal_inaccurate: the design accepts or rejects that point by an exact
+            # eigenvalue check (design/gain.py) and reports the status with the gain; the
+            # warning's advice is not the user's to act on
+            warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+            code = app(args=args, prog_name="rnmpct", standalone_mode=False)
     except cx.NoArgsIsHelpError as exc:
         out.print(exc.ctx.get_help() if exc.ctx is not None else exc.format_message())
         code = 0

@@ -268,3 +268,33 @@ def test_inspect_lists_the_distinct_vertices_of_Yt() -> None:
     expected = [tuple(v) for j, v in enumerate(V) if j not in dup]
     assert len(printed) == len(expected) == len(set(printed))  # no row printed twice
     np.testing.assert_allclose(printed, expected, atol=5e-5)
+
+
+def test_cvxpy_inaccuracy_warnings_are_not_printed_and_filters_are_restored(
+    monkeypatch, capsys
+) -> None:
+    """cvxpy's "Solution may be inaccurate. Try another solver ..." (Clarabel's
+    optimal_inaccurate, which the design checks and reports itself) never reaches the
+    terminal; another warning still does, and the caller's warning filters are unchanged."""
+    import warnings
+
+    import rnmpct_cli.io
+    from rnmpct_cli.cli import main
+
+    def noisy(*args, **kwargs):
+        warnings.warn("Solution may be inaccurate. Try another solver, ...", stacklevel=1)
+        warnings.warn("something else", stacklevel=1)
+        return []
+
+    monkeypatch.setattr(rnmpct_cli.io, "diff_artifacts", noisy)
+    before = list(warnings.filters)
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        with pytest.raises(SystemExit) as exit_info:
+            main(["diff", str(ARTIFACT), str(ARTIFACT)])
+    assert exit_info.value.code == 0
+    texts = [str(w.message) for w in seen]
+    assert "something else" in texts
+    assert not [t for t in texts if t.startswith("Solution may be inaccurate")]
+    assert list(warnings.filters) == before
+    capsys.readouterr()
