@@ -5,7 +5,8 @@
 
 For each spec, one at a time: the design iteration of ``rnmpct design all SPEC`` (the library's
 :func:`~rnmpct_cli.verify.design_and_verify`: ``design_all`` with the sampled checks as its
-acceptance test, the spec's own try budget ``design.max_tries``) at scale 1 of the
+acceptance test and, where ``verify`` certifies with the y-box bounds alone (n + p > 6), the
+certified level scan; the spec's own try budget ``design.max_tries``) at scale 1 of the
 perturbation bounds; then, when it designed, ``rnmpct verify X.h5 --strict`` (certified
 verification, every check resting on samples failed); and the perturbation capacity s*
 (:func:`~rnmpct_cli.design.perturbation_capacity`, a budget of ``--attempts`` design attempts,
@@ -50,6 +51,7 @@ from rnmpct_cli.model import (  # noqa: E402
     load_spec,
 )
 from rnmpct_cli.verify import failed_checks, run_verification  # noqa: E402
+from rnmpct_cli.verify.level_scan import certified_level_scan  # noqa: E402
 
 #: short citations of the sources (the full ones are in each spec's description and header)
 SOURCES = {
@@ -111,7 +113,11 @@ def run_mode(path: Path, mode: str, attempts: int) -> dict:
     lines: list[str] = []
     t0 = time.perf_counter()
     cap = perturbation_capacity(
-        spec, check=failed_checks, max_attempts=attempts, report=lines.append
+        spec,
+        check=failed_checks,
+        level_scan=certified_level_scan,
+        max_attempts=attempts,
+        report=lines.append,
     )
     return {
         "s_star": cap.s_star,
@@ -144,7 +150,11 @@ def run_plant(path: Path, attempts: int) -> dict:
     lines: list[str] = []
     t0 = time.perf_counter()
     cap = perturbation_capacity(
-        spec, check=failed_checks, max_attempts=attempts, report=_progress(lines)
+        spec,
+        check=failed_checks,
+        level_scan=certified_level_scan,
+        max_attempts=attempts,
+        report=_progress(lines),
     )
     t_cap = time.perf_counter() - t0
     first = cap.trials[0]

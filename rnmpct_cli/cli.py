@@ -350,12 +350,14 @@ def design_diagnose(
     max_memory: MemOpt = None,
 ) -> None:
     """The largest scale s* of the perturbation bounds w_bar at which the spec designs (each
-    attempt one `design all` with its checks, searched on the grid (1 + tol)^k), and the
+    attempt one `design all` with its checks and, where verify certifies with the y-box bounds
+    alone, its certified level scan, searched on the grid (1 + tol)^k), and the
     binding condition just above it: what the method can carry when it cannot carry the
     spec's w_bar."""
     from .design import perturbation_capacity
     from .model.spec import load_spec
     from .verify import failed_checks
+    from .verify.level_scan import certified_level_scan
 
     def go() -> None:
         from .limits import check_count, design_memory
@@ -370,7 +372,12 @@ def design_diagnose(
                 status.update(msg.strip()[:80])
 
             cap = perturbation_capacity(
-                s, tol=tol, max_attempts=attempts, check=failed_checks, report=report
+                s,
+                tol=tol,
+                max_attempts=attempts,
+                check=failed_checks,
+                level_scan=certified_level_scan,
+                report=report,
             )
         w = ", ".join(f"{num(v)}" for v in cap.s_star * cap.w_bar)
         done = (

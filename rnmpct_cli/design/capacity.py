@@ -31,7 +31,8 @@ import numpy as np
 from ..errors import DesignError, DesignFailure, SpecError
 from ..model.plant import Plant
 from ..model.spec import PlantSpec
-from .pipeline import AcceptanceCheck, design_all, finished_failure
+from .certified import CertifiedLevel, CertifiedOutcome, LevelScan
+from .pipeline import CERTIFIED_CHECK, AcceptanceCheck, design_all, finished_failure
 from .types import Design
 
 
@@ -154,17 +155,29 @@ def scaled_spec(spec: PlantSpec, scale: float) -> PlantSpec:
 
 
 def _attempt(
-    spec: PlantSpec, scale: float, max_tries: int | None, check: AcceptanceCheck | None
+    spec: PlantSpec,
+    scale: float,
+    max_tries: int | None,
+    check: AcceptanceCheck | None,
+    level_scan: LevelScan | None = None,
 ) -> ScaleTrial:
     """One call of :func:`design_all` at ``scale``; accepted as :func:`design_all` accepts."""
     cur = scaled_spec(spec, scale)
     verdicts: list[tuple[Design, list[str]]] = []
     reasons: list[DesignFailure] = []
 
+    refused: list[Design] = []  # tries whose certified scan certified no level
+
     def recording(design: Design, plant: Plant) -> list[str]:
         failed = check(design, plant)
         verdicts.append((design, failed))
         return failed
+
+    def scanning(design: Design, plant: Plant) -> CertifiedLevel | None:
+        scan = level_scan(design, plant)
+        if scan is not None and scan.outcome is CertifiedOutcome.NONE:
+            refused.append(design)
+        return scan
 
     try:
         d, _ = design_all(
@@ -172,10 +185,13 @@ def _attempt(
             max_tries=max_tries,
             check=None if check is None else recording,
             on_failure=reasons.append,
+            level_scan=None if level_scan is None else scanning,
         )
     except DesignError as exc:
         return ScaleTrial(scale, cur.w_bar, False, exc.reason, str(exc), None, tuple(reasons))
     failed = [] if check is None else next(f for dd, f in verdicts if dd is d)
+    if any(dd is d for dd in refused):
+        failed = [*failed, CERTIFIED_CHECK]
     if not failed:
         return ScaleTrial(scale, cur.w_bar, True, None, "", d, tuple(reasons))
     msg = "checks failed: " + ", ".join(failed)
@@ -192,13 +208,17 @@ def perturbation_capacity(
     max_attempts: int = 12,
     max_tries: int | None = None,
     check: AcceptanceCheck | None = None,
+    level_scan: LevelScan | None = None,
     report: Callable[[str], None] = _quiet,
 ) -> Capacity:
     """The largest scale s of the perturbation bounds at which ``spec`` designs.
 
     See the module doc for the search. Every attempt is one call of
-    :func:`~rnmpct_cli.design.pipeline.design_all` on :func:`scaled_spec` with ``max_tries``
-    and ``check``.
+    :func:`~rnmpct_cli.design.pipeline.design_all` on :func:`scaled_spec` with ``max_tries``,
+    ``check`` and ``level_scan``: with :func:`rnmpct_cli.verify.failed_checks` and
+    :func:`rnmpct_cli.verify.level_scan.certified_level_scan`, as ``rnmpct design all``
+    accepts a design (:func:`rnmpct_cli.verify.design_and_verify`), so that s* is the scale
+    at which that command designs.
 
     Parameters
     ----------
@@ -221,6 +241,10 @@ def perturbation_capacity(
         Acceptance check of a finished design (as for
         :func:`~rnmpct_cli.design.pipeline.design_all`; e.g.
         :func:`rnmpct_cli.verify.failed_checks`); None accepts once the steps succeed.
+    level_scan : callable or None
+        The certified level scan of a try that passed ``check`` (as for
+        :func:`~rnmpct_cli.design.pipeline.design_all`; applies where ``verify`` certifies
+        with the y-box bounds alone, n + p > 6); None: no scan.
     report : callable
         Receives one line per attempt.
 
@@ -249,7 +273,7 @@ def perturbation_capacity(
 
     def run(k: int) -> bool:
         scale = 1.0 if k == 0 else ratio**k
-        t = _attempt(spec, scale, max_tries, check)
+        t = _attempt(spec, scale, max_tries, check, level_scan)
         trials[k] = t
         order.append(t)
         what = "designs" if t.designed else f"fails ({t.reason.value}): {t.message}"

@@ -102,6 +102,33 @@ def test_a_check_that_refuses_counts_as_a_failure() -> None:
     assert "refused" in cap.message and cap.trials[0].design is not None
 
 
+def test_the_level_scan_takes_part_in_every_attempt() -> None:
+    """With the certified level scan of ``rnmpct design all`` (``level_scan``), s* is the
+    scale at which that command designs: a scan that certifies no level refuses every
+    scale (NOT_CERTIFIED), one that does not apply (None) leaves s* as without it, and the
+    scan runs on the tries that passed their check."""
+    from rnmpct_cli.design.certified import CertifiedLevel, CertifiedOutcome
+
+    spec = spec_from_dict(_tiny(0.4))
+    scanned: list[float] = []
+
+    def none_certified(d, plant):
+        scanned.append(float(d.spec.w_bar[0]))
+        rho = float(d.level.rho)
+        return CertifiedLevel(CertifiedOutcome.NONE, 0.0, rho, (rho,), 0, -1.0, -1.0, 1)
+
+    cap = perturbation_capacity(
+        spec, max_attempts=3, check=lambda d, p: [], level_scan=none_certified
+    )
+    assert cap.s_star == 0.0 and cap.reason is DesignFailure.NOT_CERTIFIED
+    assert scanned and scanned[0] == pytest.approx(0.4)
+    plain = perturbation_capacity(spec, tol=0.05, max_attempts=4, check=lambda d, p: [])
+    same = perturbation_capacity(
+        spec, tol=0.05, max_attempts=4, check=lambda d, p: [], level_scan=lambda d, p: None
+    )
+    assert same.s_star == plain.s_star > 0.0
+
+
 def test_scaled_spec_and_bad_input() -> None:
     spec = spec_from_dict(_tiny(0.4))
     half = scaled_spec(spec, 0.5)
