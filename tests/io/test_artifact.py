@@ -113,3 +113,20 @@ def test_two_fresh_writes_differ_in_digest_not_in_diff(reference, tmp_path) -> N
         assert ha.attrs["content_sha256"] != hb.attrs["content_sha256"]
     assert diff_artifacts(a, b, rtol=0, atol=0) == []
     assert load_design(a).created != load_design(b).created
+
+
+def test_a_design_of_a_scaled_spec_copy_is_refused_before_anything_is_written(
+    reference, tmp_path
+) -> None:
+    """A design whose w̄ is not its spec text's (``scaled_spec``) would be written with the
+    text's w̄ and refused on reading (its tubes are below L_w w̄): save_design says so and
+    writes nothing; the unscaled design round-trips."""
+    from rnmpct_cli.design import scaled_spec
+
+    scaled = replace(reference, spec=scaled_spec(reference.spec, 0.5))
+    out = tmp_path / "scaled.h5"
+    with pytest.raises(ValueError, match="w_bar"):
+        save_design(out, scaled)
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+    save_design(out, reference)
+    assert np.array_equal(load_design(out).spec.w_bar, reference.spec.w_bar)
