@@ -882,8 +882,10 @@ def _split_scores(
     cont_d = cont.copy()
     # the y-box widens λ̄_b / μ_b: their slack against the centre values, shared between
     # the y-coordinates in proportion to r_k ‖∂M/∂y_k‖
-    share = np.sqrt(np.sum(hf.dMm * hf.dMm, axis=(1, 2))) * cen.yr + 1e-300
-    share = share / share.sum(axis=1, keepdims=True)
+    # (a non-finite ‖∂M/∂y‖ makes the share nan: that box's scores are unknown, 1e300 below)
+    with np.errstate(invalid="ignore", over="ignore"):
+        share = np.sqrt(np.sum(hf.dMm * hf.dMm, axis=(1, 2))) * cen.yr + 1e-300
+        share = share / share.sum(axis=1, keepdims=True)
     cont_c[:, :p] += np.where(use_a, np.maximum(mat.lam - cen.lam_c, 0.0), 0.0)[:, None] * share
     cont_d[:, :p] += np.where(use_mu, np.maximum(cen.mu_c - mat.mu, 0.0), 0.0)[:, None] * share
     cont_c[:, p:] += np.where(use_a, 0.0, 2.0)[:, None] * tm * cen.zr
