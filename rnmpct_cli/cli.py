@@ -277,6 +277,14 @@ def design_all_cmd(
     max_waits: WaitOpt = None,
     max_memory: MemOpt = None,
     scheduler: SchedOpt = None,
+    w_scale: Annotated[
+        float | None,
+        typer.Option(
+            help="Design for the spec's perturbation bounds w_bar times this factor (e.g. the "
+            "s* of `rnmpct design diagnose`); the artifact embeds the scaled spec.",
+            min=0.0,
+        ),
+    ] = None,
 ) -> None:
     """The whole pipeline with the appendix's iteration (another ζ, a smaller candidate
     region, a longer horizon when a check fails), then verification. Exit 1 when a check
@@ -298,6 +306,14 @@ def design_all_cmd(
             check_count("design all --max-tries", max_tries, 1)
         check_output(output, "--output", create_parents=True, not_same_as=(spec,))
         s = load_spec(spec)
+        if w_scale is not None:
+            from .design import scaled_spec
+
+            if not np.isfinite(w_scale):
+                raise RnmpctError(f"--w-scale: must be finite, got {w_scale}")
+            s = scaled_spec(s, w_scale)
+            w = ", ".join(num(v) for v in s.w_bar)
+            out.print(Text(f"w_bar scaled by {num(w_scale)}: [{w}]"))
         _check_memory(design_memory(s), max_memory)
         stack.enter_context(_writing(output, max_waits))
         ex = stack.enter_context(open_executor(scheduler))
@@ -386,6 +402,10 @@ def design_diagnose(
         out.print(Text(f"s* = {num(cap.s_star)}: w_bar = [{w}] designs{done}"))
         if cap.reason is not None:
             out.print(Text(f"at s = {num(cap.s_fail)}: {cap.reason.value}: {cap.message}"))
+        if cap.s_star > 0:
+            out.print(
+                Text(f"design it: rnmpct design all {spec} --w-scale {cap.s_star!r} -o OUT.h5")
+            )
 
     _run(go)
 

@@ -22,6 +22,7 @@ that designs, the next grid point that does not), not a proof that no larger sca
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -30,7 +31,7 @@ import numpy as np
 
 from ..errors import DesignError, DesignFailure, SpecError
 from ..model.plant import Plant
-from ..model.spec import PlantSpec
+from ..model.spec import PlantSpec, scaled_perturbation_text
 from .certified import CertifiedLevel, CertifiedOutcome, LevelScan
 from .pipeline import CERTIFIED_CHECK, AcceptanceCheck, design_all, finished_failure
 from .types import Design
@@ -133,10 +134,13 @@ class Capacity:
 
 
 def scaled_spec(spec: PlantSpec, scale: float) -> PlantSpec:
-    """The spec with its perturbation bounds w̄ multiplied by ``scale``.
+    """The spec with its perturbation bounds w̄ (and the scenario's constant w) multiplied by
+    ``scale``.
 
-    Only ``w_bar`` changes (``text`` and ``sha256`` stay those of the file: an artifact
-    designed from the copy is not the file's design).
+    Its ``text`` says so (:func:`~rnmpct_cli.model.spec.scaled_perturbation_text`, which
+    parses to the same w̄ bit for bit) and ``sha256`` is that text's: an artifact of a
+    design of the copy embeds the scaled spec, not the file's. Every other field is the
+    spec's own, in-memory changes included.
 
     Parameters
     ----------
@@ -151,7 +155,17 @@ def scaled_spec(spec: PlantSpec, scale: float) -> PlantSpec:
     """
     if not (scale >= 0 and math.isfinite(scale)):
         raise ValueError(f"scale must be finite and >= 0, got {scale}")
-    return replace(spec, w_bar=np.asarray(spec.w_bar, dtype=float) * scale)
+    text = scaled_perturbation_text(spec.text, scale, spec.source)
+    scenario = spec.scenario
+    if scenario is not None:
+        scenario = replace(scenario, w=np.asarray(scenario.w, dtype=float) * scale)
+    return replace(
+        spec,
+        w_bar=np.asarray(spec.w_bar, dtype=float) * scale,
+        scenario=scenario,
+        text=text,
+        sha256=hashlib.sha256(text.encode("utf-8")).hexdigest(),
+    )
 
 
 def _attempt(

@@ -75,10 +75,10 @@ def save_design(path: str | Path, design: Design, command: str = "") -> str:
     Raises
     ------
     ValueError
-        When the design's perturbation bounds are not those of its spec's text (a design of
-        a :func:`~rnmpct_cli.design.scaled_spec` copy): the artifact embeds the text, and
-        reading it back would check the tubes against the text's w̄ and refuse the file.
-        Nothing is written.
+        When the design's perturbation bounds are not those of its spec's text (w̄ changed
+        in memory; :func:`~rnmpct_cli.design.scaled_spec` rewrites the text too): the
+        artifact embeds the text, and reading it back would check the tubes against the
+        text's w̄ and refuse the file. Nothing is written.
     """
     from ..model.spec import parse_spec
 
@@ -86,9 +86,9 @@ def save_design(path: str | Path, design: Design, command: str = "") -> str:
     if not np.array_equal(parse_spec(spec.text, spec.source).w_bar, spec.w_bar):
         raise ValueError(
             f"{path}: the design's perturbation bounds w_bar {spec.w_bar.tolist()} are not "
-            f"those of its spec's text ({spec.source}; a scaled_spec copy?): an artifact "
-            "embeds the spec's text, so write the scaled bounds into a spec file and design "
-            "from that"
+            f"those of its spec's text ({spec.source}): an artifact embeds the spec's text; "
+            "scale the bounds with rnmpct_cli.design.scaled_spec (or write them into the spec "
+            "file) and design from that"
         )
     with atomic_path(path) as tmp, h5py.File(tmp, "w") as h:
         _write_header(h, design, command)

@@ -1018,6 +1018,40 @@ def dump_spec_tree(data: Mapping[str, Any], source: str = "spec") -> str:
         raise SpecError("(root)", f"not a tree of plain values: {exc}", source) from None
 
 
+def scaled_perturbation_text(text: str, scale: float, source: str = "spec") -> str:
+    """Spec ``text`` with every perturbation bound, and the scenario's constant w, multiplied
+    by ``scale``: the YAML tree written again (:func:`dump_spec_tree`; the file's comments
+    are not kept) under a comment that names ``source`` and the factor.
+
+    Each new bound is the float product ``bound * scale``, written exactly (``repr``), so
+    :func:`parse_spec` of the result gives ``w_bar * scale`` bit for bit.
+
+    Parameters
+    ----------
+    text : str
+        A valid spec's YAML text.
+    scale : float
+        The factor (finite, >= 0).
+    source : str
+        The spec's name in the comment and in error messages.
+
+    Returns
+    -------
+    str
+    """
+    data = yaml.load(text, Loader=_SpecLoader)
+    for item in data["perturbations"]:
+        item["bound"] = float(item["bound"]) * scale
+    scenario = data.get("scenario")
+    if isinstance(scenario, dict) and "w" in scenario:
+        scenario["w"] = [float(v) * scale for v in np.atleast_1d(scenario["w"])]
+    note = (
+        f"# {source} with every perturbation bound (and the scenario's w) multiplied by "
+        f"{scale!r}, written by rnmpct_cli.design.scaled_spec\n"
+    )
+    return note + dump_spec_tree(data, source)
+
+
 def _plain(value: Any) -> Any:
     """``value`` with numpy arrays and scalars replaced by lists and Python numbers."""
     if isinstance(value, Mapping):

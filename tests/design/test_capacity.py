@@ -10,7 +10,7 @@ import pytest
 
 from rnmpct_cli.design import Capacity, design_all, perturbation_capacity, scaled_spec
 from rnmpct_cli.errors import DesignError, DesignFailure, SpecError
-from rnmpct_cli.model.spec import spec_from_dict
+from rnmpct_cli.model.spec import parse_spec, spec_from_dict
 
 
 def _tiny(bound: float) -> dict:
@@ -133,7 +133,11 @@ def test_scaled_spec_and_bad_input() -> None:
     spec = spec_from_dict(_tiny(0.4))
     half = scaled_spec(spec, 0.5)
     np.testing.assert_allclose(half.w_bar, 0.5 * spec.w_bar)
-    assert half.sha256 == spec.sha256 and np.array_equal(half.x_max, spec.x_max)
+    assert np.array_equal(half.x_max, spec.x_max)
+    # its text is the scaled spec's: parsed again it gives the same bounds bit for bit
+    assert half.sha256 != spec.sha256 and "multiplied by 0.5" in half.text
+    again = parse_spec(half.text, half.source)
+    assert np.array_equal(again.w_bar, half.w_bar) and np.array_equal(again.Q, spec.Q)
     with pytest.raises(SpecError):
         perturbation_capacity(spec_from_dict(_tiny(0.0)))
     with pytest.raises(ValueError):
@@ -169,6 +173,7 @@ def test_design_diagnose_prints_s_star_and_what_binds_above_it(
     import yaml
 
     from rnmpct_cli.cli import main
+    from rnmpct_cli.io import load_design
     from rnmpct_cli.model.plant import build_plant
     from rnmpct_cli.verify import design_and_verify, failed_checks
 
@@ -184,6 +189,16 @@ def test_design_diagnose_prints_s_star_and_what_binds_above_it(
     design, _ = design_and_verify(scaled_spec(spec, s_star))
     assert failed_checks(design, build_plant(design.spec)) == [] and 0 < s_star < 1
     DesignFailure(fail.group(2))  # a typed reason
+    # the command it prints designs at the exact s* and the artifact holds the scaled spec
+    exact = re.search(r"design it: rnmpct design all \S+ --w-scale ([0-9.e+-]+) -o", out)
+    assert exact is not None and float(exact.group(1)) == pytest.approx(s_star, rel=1e-3)
+    art = tmp_path / "at_s_star.h5"
+    with pytest.raises(SystemExit) as info:
+        main(["design", "all", str(path), "--w-scale", exact.group(1), "-o", str(art)])
+    assert info.value.code in (0, None), capsys.readouterr().out
+    scaled = load_design(art).spec
+    assert np.array_equal(scaled.w_bar, spec.w_bar * float(exact.group(1)))
+    assert "multiplied by" in scaled.text
     try:  # above s*: no try finishes, or the finished one fails its checks
         worse, _ = design_all(scaled_spec(spec, float(fail.group(1))), check=failed_checks)
     except DesignError:

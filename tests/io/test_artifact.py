@@ -115,18 +115,22 @@ def test_two_fresh_writes_differ_in_digest_not_in_diff(reference, tmp_path) -> N
     assert load_design(a).created != load_design(b).created
 
 
-def test_a_design_of_a_scaled_spec_copy_is_refused_before_anything_is_written(
+def test_a_scaled_design_round_trips_and_a_w_bar_changed_in_memory_is_refused(
     reference, tmp_path
 ) -> None:
-    """A design whose w̄ is not its spec text's (``scaled_spec``) would be written with the
-    text's w̄ and refused on reading (its tubes are below L_w w̄): save_design says so and
-    writes nothing; the unscaled design round-trips."""
+    """A design of a ``scaled_spec`` copy embeds the scaled spec's text and loads with its
+    w̄; a design whose w̄ was changed in memory alone (its text still the file's) would be
+    refused on reading (its tubes below L_w w̄): save_design says so and writes nothing."""
     from rnmpct_cli.design import scaled_spec
 
-    scaled = replace(reference, spec=scaled_spec(reference.spec, 0.5))
+    small = scaled_spec(reference.spec, 0.5)
+    d = replace(reference, spec=small)
     out = tmp_path / "scaled.h5"
+    save_design(out, d)
+    back = load_design(out)
+    assert np.array_equal(back.spec.w_bar, small.w_bar) and back.spec.sha256 == small.sha256
+    out.unlink()
+    edited = replace(reference, spec=replace(reference.spec, w_bar=2.0 * reference.spec.w_bar))
     with pytest.raises(ValueError, match="w_bar"):
-        save_design(out, scaled)
-    assert not out.exists() and list(tmp_path.iterdir()) == []
-    save_design(out, reference)
-    assert np.array_equal(load_design(out).spec.w_bar, reference.spec.w_bar)
+        save_design(out, edited)
+    assert list(tmp_path.iterdir()) == []
