@@ -132,7 +132,9 @@ def _row_cache(
     compute: Callable[[FloatArray], tuple[FloatArray, ...]],
 ) -> tuple[FloatArray, ...]:
     """Per-row results of ``compute`` (a function of key rows, returning arrays with one
-    leading row each), each distinct row computed once per :class:`TerminalFunctions`."""
+    leading row each), each distinct row computed once per :class:`TerminalFunctions` while
+    its memo (:class:`~.functions.BoxMemo`, bounded) keeps it."""
+    fns.cache.trim()
     uk, inv = unique_rows(keys)
     names = [tag + row.tobytes() for row in uk]
     missing = [i for i, key in enumerate(names) if key not in fns.cache]
@@ -153,7 +155,9 @@ def _cached_eval(
     fns: TerminalFunctions, ev: IntervalEvaluator, tag: bytes, lo: FloatArray, hi: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
     """``ev`` on the boxes ``[lo, hi]`` (N, d), each distinct box evaluated once per
-    :class:`TerminalFunctions` (cache); ``±inf`` where a box leaves the domain."""
+    :class:`TerminalFunctions` while its memo keeps it; ``±inf`` where a box leaves the
+    domain."""
+    fns.cache.trim()
     d = lo.shape[1]
     uk, inv = unique_rows(np.hstack([lo, hi]))
     keys = [tag + row.tobytes() for row in uk]

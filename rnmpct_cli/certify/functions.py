@@ -42,6 +42,55 @@ if TYPE_CHECKING:
     from .implicit import ImplicitSteadyState
 
 
+#: bytes the per-box memo of one :class:`StateFunctions` may hold (:class:`BoxMemo`): a
+#: level search of van_de_vusse at s* grew it past 9 GB, beyond every stated bound
+MEMO_BYTES = 512 * 2**20
+
+
+class BoxMemo:
+    """Per-box results of pure functions (bounds over a box, by the box's bytes), held up to
+    ``limit`` bytes.
+
+    :meth:`trim`, called before a batch of lookups, empties the memo once it holds more:
+    every value is a function of its key alone, so a certificate is the same, bit for bit,
+    whether a value is remembered or computed again; only the work differs. The count is
+    deterministic (an estimate of the bytes of keys, values and their Python objects), so
+    when the memo is emptied does not depend on the machine or its load.
+
+    Parameters
+    ----------
+    limit : int, optional
+        Bytes (default :data:`MEMO_BYTES`, read when the memo is made).
+    """
+
+    def __init__(self, limit: int | None = None) -> None:
+        self.limit = int(MEMO_BYTES if limit is None else limit)
+        self.nbytes = 0
+        self.emptied = 0
+        self._items: dict[bytes, tuple[FloatArray, ...]] = {}
+
+    def __contains__(self, key: bytes) -> bool:
+        return key in self._items
+
+    def __getitem__(self, key: bytes) -> tuple[FloatArray, ...]:
+        return self._items[key]
+
+    def __setitem__(self, key: bytes, value: tuple[FloatArray, ...]) -> None:
+        if key not in self._items:
+            self.nbytes += len(key) + 200 + sum(160 + a.nbytes for a in value)
+        self._items[key] = value
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def trim(self) -> None:
+        """Empty the memo when it holds more than ``limit`` bytes."""
+        if self.nbytes > self.limit:
+            self._items.clear()
+            self.nbytes = 0
+            self.emptied += 1
+
+
 @dataclass(frozen=True, eq=False)
 class TerminalRecipe:
     """What a worker of a cluster needs to build the :class:`TerminalFunctions` of a design
@@ -170,7 +219,7 @@ class StateFunctions:
         htri = ca.vertcat(*[hs[i][a, b] for (i, a, b) in self.tri])
         self.fnom = IntervalEvaluator(ca.Function("f_nominal", [w], [plant.f(x, u, w0)]))
         self._htri, self._w = htri, w
-        self.cache: dict[bytes, tuple[FloatArray, ...]] = {}
+        self.cache = BoxMemo()
 
     @functools.cached_property
     def dhess(self) -> IntervalEvaluator:

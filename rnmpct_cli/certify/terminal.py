@@ -49,7 +49,7 @@ from .directional import (
     split_vertices,
     vertex_values,
 )
-from .functions import TerminalFunctions, TerminalRecipe
+from .functions import MEMO_BYTES, TerminalFunctions, TerminalRecipe
 from .implicit import TerminalIngredients, design_terminal_functions
 from .linear import LinearCertificate, certify_linear
 from .remainder import certify_remainder, decrease_margin
@@ -113,7 +113,8 @@ class DirectionalCertificate:
         y-boxes bounded by the y-box certificate (included in ``n_boxes``).
     memory_bytes : int
         Bound of the memory the searches may hold (their box budgets times the bytes per
-        box, plus one batch of work arrays).
+        box, plus one batch of work arrays, plus the per-box memo's limit
+        :data:`~.functions.MEMO_BYTES` where the directional search ran).
     open_boxes : int
         y-boxes the y-box certificate left open (to the directional search when it ran).
     directional_root_bytes : int
@@ -614,7 +615,7 @@ def certify_terminal(
         seconds=time.perf_counter() - t0,
         kind=TerminalMethod.DIRECTIONAL,
         ybox_boxes=int(yb.n_boxes),
-        memory_bytes=int(ymem + budget * directional_item_bytes(n, p)),
+        memory_bytes=int(ymem + budget * directional_item_bytes(n, p) + MEMO_BYTES),
         open_boxes=int(yb.open_lo.shape[0]),
         directional_root_bytes=int(yb.open_lo.shape[0] * 2**n * directional_item_bytes(n, p)),
     )

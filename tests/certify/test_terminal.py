@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from rnmpct_cli.certify import certify_terminal
 from rnmpct_cli.certify.ybox import TerminalMethod
 
@@ -29,3 +31,33 @@ def test_exhausted_budget_never_certifies_and_says_what_ran_out(ref, linear):
     assert again is not None
     keys = ("invariance_bound", "decrease_margin", "inner_radius", "n_boxes", "unsettled")
     assert [getattr(again, k) for k in keys] == [getattr(cert, k) for k in keys]
+
+
+def test_the_bounded_box_memo_changes_no_certificate(ref, linear, monkeypatch):
+    """The per-box memo (functions.BoxMemo) emptied again and again under a 1 MB limit: the
+    same certificate, bit for bit, as with the default limit (its values are functions of
+    their keys); the emptying is counted, and the stated memory includes the memo's limit."""
+    from rnmpct_cli.certify import functions
+
+    design, plant = ref
+    keys = ("invariance_bound", "decrease_margin", "inner_radius", "n_boxes", "unsettled")
+    full = certify_terminal(design, plant, design.level.rho, linear=linear, max_boxes=4000)
+    assert full.memory_bytes >= functions.MEMO_BYTES  # the memo's limit is counted
+    emptied: list[int] = []
+    trim = functions.BoxMemo.trim
+
+    def counting(self):
+        trim(self)
+        emptied.append(self.emptied)
+
+    monkeypatch.setattr(functions, "MEMO_BYTES", 2**20)
+    monkeypatch.setattr(functions.BoxMemo, "trim", counting)
+    small = certify_terminal(design, plant, design.level.rho, linear=linear, max_boxes=4000)
+    assert max(emptied) > 0
+    assert [getattr(small, k) for k in keys] == [getattr(full, k) for k in keys]
+    assert functions.BoxMemo().limit == 2**20
+    memo = functions.BoxMemo(limit=1000)
+    memo[b"a"] = (np.zeros(200),)
+    assert b"a" in memo and memo.nbytes > 1000
+    memo.trim()
+    assert len(memo) == 0 and memo.nbytes == 0 and memo.emptied == 1
