@@ -80,10 +80,10 @@ def save_design(path: str | Path, design: Design, command: str = "") -> str:
         artifact embeds the text, and reading it back would check the tubes against the
         text's w̄ and refuse the file. Nothing is written.
     """
-    from ..model.spec import parse_spec
+    from ..model.spec import text_perturbation_bounds
 
     spec = design.spec
-    if not np.array_equal(parse_spec(spec.text, spec.source).w_bar, spec.w_bar):
+    if not np.array_equal(text_perturbation_bounds(spec.text), spec.w_bar):
         raise ValueError(
             f"{path}: the design's perturbation bounds w_bar {spec.w_bar.tolist()} are not "
             f"those of its spec's text ({spec.source}): an artifact embeds the spec's text; "

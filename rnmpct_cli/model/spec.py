@@ -1018,6 +1018,24 @@ def dump_spec_tree(data: Mapping[str, Any], source: str = "spec") -> str:
         raise SpecError("(root)", f"not a tree of plain values: {exc}", source) from None
 
 
+def text_perturbation_bounds(text: str) -> np.ndarray:
+    """The perturbation bounds w̄ (r,) written in a valid spec's ``text``, read from its YAML
+    tree alone (a few milliseconds; :func:`parse_spec` validates all of it).
+
+    Parameters
+    ----------
+    text : str
+        The YAML text of a spec that :func:`parse_spec` accepted.
+
+    Returns
+    -------
+    (r,) array
+    """
+    # the text was validated when it was parsed: the C loader, where PyYAML has it
+    data = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+    return np.array([float(item["bound"]) for item in data["perturbations"]], dtype=float)
+
+
 def scaled_perturbation_text(text: str, scale: float, source: str = "spec") -> str:
     """Spec ``text`` with every perturbation bound, and the scenario's constant w, multiplied
     by ``scale``: the YAML tree written again (:func:`dump_spec_tree`; the file's comments
