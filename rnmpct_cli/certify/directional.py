@@ -134,15 +134,13 @@ def _row_cache(
     """Per-row results of ``compute`` (a function of key rows, returning arrays with one
     leading row each), each distinct row computed once per :class:`TerminalFunctions` while
     its memo (:class:`~.functions.BoxMemo`, bounded) keeps it."""
-    fns.cache.trim()
     uk, inv = unique_rows(keys)
-    names = [tag + row.tobytes() for row in uk]
-    missing = [i for i, key in enumerate(names) if key not in fns.cache]
-    if missing:
+
+    def fresh(missing: list[int]) -> list[tuple[FloatArray, ...]]:
         out = compute(uk[np.array(missing)])
-        for r, i in enumerate(missing):
-            fns.cache[names[i]] = tuple(a[r] for a in out)
-    parts = [fns.cache[key] for key in names]
+        return [tuple(a[r] for a in out) for r in range(len(missing))]
+
+    parts = fns.cache.lookup([tag + row.tobytes() for row in uk], fresh)
     return tuple(np.stack([pt[j] for pt in parts])[inv] for j in range(len(parts[0])))
 
 
@@ -157,20 +155,18 @@ def _cached_eval(
     """``ev`` on the boxes ``[lo, hi]`` (N, d), each distinct box evaluated once per
     :class:`TerminalFunctions` while its memo keeps it; ``±inf`` where a box leaves the
     domain."""
-    fns.cache.trim()
     d = lo.shape[1]
     uk, inv = unique_rows(np.hstack([lo, hi]))
-    keys = [tag + row.tobytes() for row in uk]
-    missing = [i for i, key in enumerate(keys) if key not in fns.cache]
-    if missing:
+
+    def fresh(missing: list[int]) -> list[tuple[FloatArray, ...]]:
         m = np.array(missing)
         res = ev.evaluate_flat_detailed(uk[m, :d], uk[m, d:])
         rlo = np.where(res.domain, -INF, res.lo)
         rhi = np.where(res.domain, INF, res.hi)
-        for r, i in enumerate(missing):
-            fns.cache[keys[i]] = (rlo[r], rhi[r])
-    out_lo = np.stack([fns.cache[key][0] for key in keys])
-    out_hi = np.stack([fns.cache[key][1] for key in keys])
+        return [(rlo[r], rhi[r]) for r in range(len(missing))]
+
+    parts = fns.cache.lookup([tag + row.tobytes() for row in uk], fresh)
+    out_lo, out_hi = np.stack([pt[0] for pt in parts]), np.stack([pt[1] for pt in parts])
     return out_lo[inv], out_hi[inv]
 
 

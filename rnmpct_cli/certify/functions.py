@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import functools
 import itertools
+import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -51,11 +53,12 @@ class BoxMemo:
     """Per-box results of pure functions (bounds over a box, by the box's bytes), held up to
     ``limit`` bytes.
 
-    :meth:`trim`, called before a batch of lookups, empties the memo once it holds more:
-    every value is a function of its key alone, so a certificate is the same, bit for bit,
-    whether a value is remembered or computed again; only the work differs. The count is
-    deterministic (an estimate of the bytes of keys, values and their Python objects), so
-    when the memo is emptied does not depend on the machine or its load.
+    :meth:`lookup` empties the memo first once it holds more: every value is a function of
+    its key alone, so a certificate is the same, bit for bit, whether a value is remembered
+    or computed again; only the work differs. The count is an estimate of the bytes of
+    keys, values and their Python objects, kept under a lock: the threads of
+    :func:`~.directional.parallel_box_bounds` share one memo, and a lookup never reads back
+    what another thread may have emptied meanwhile.
 
     Parameters
     ----------
@@ -68,27 +71,45 @@ class BoxMemo:
         self.nbytes = 0
         self.emptied = 0
         self._items: dict[bytes, tuple[FloatArray, ...]] = {}
-
-    def __contains__(self, key: bytes) -> bool:
-        return key in self._items
-
-    def __getitem__(self, key: bytes) -> tuple[FloatArray, ...]:
-        return self._items[key]
-
-    def __setitem__(self, key: bytes, value: tuple[FloatArray, ...]) -> None:
-        if key not in self._items:
-            self.nbytes += len(key) + 200 + sum(160 + a.nbytes for a in value)
-        self._items[key] = value
+        self._lock = threading.Lock()
 
     def __len__(self) -> int:
         return len(self._items)
 
-    def trim(self) -> None:
-        """Empty the memo when it holds more than ``limit`` bytes."""
-        if self.nbytes > self.limit:
-            self._items.clear()
-            self.nbytes = 0
-            self.emptied += 1
+    def lookup(
+        self, keys: list[bytes], compute: Callable[[list[int]], list[tuple[FloatArray, ...]]]
+    ) -> list[tuple[FloatArray, ...]]:
+        """The values of ``keys``: the remembered ones, the others from ``compute`` (called
+        once, with the indices of the missing keys; one tuple of arrays each), remembered.
+
+        Parameters
+        ----------
+        keys : list of bytes
+            Keys, e.g. a tag and a box's bytes.
+        compute : callable
+            ``compute(missing)`` -> the values of ``keys[i]`` for ``i`` in ``missing``.
+
+        Returns
+        -------
+        list of tuple of numpy.ndarray
+            One value per key, in order.
+        """
+        with self._lock:
+            if self.nbytes > self.limit:
+                self._items.clear()
+                self.nbytes = 0
+                self.emptied += 1
+            got = [self._items.get(k) for k in keys]
+        missing = [i for i, v in enumerate(got) if v is None]
+        if missing:
+            fresh = compute(missing)
+            with self._lock:
+                for i, v in zip(missing, fresh, strict=True):
+                    got[i] = v
+                    if keys[i] not in self._items:
+                        self.nbytes += len(keys[i]) + 200 + sum(160 + a.nbytes for a in v)
+                    self._items[keys[i]] = v
+        return got  # type: ignore[return-value]
 
 
 @dataclass(frozen=True, eq=False)

@@ -44,20 +44,27 @@ def test_the_bounded_box_memo_changes_no_certificate(ref, linear, monkeypatch):
     full = certify_terminal(design, plant, design.level.rho, linear=linear, max_boxes=4000)
     assert full.memory_bytes >= functions.MEMO_BYTES  # the memo's limit is counted
     emptied: list[int] = []
-    trim = functions.BoxMemo.trim
+    lookup = functions.BoxMemo.lookup
 
-    def counting(self):
-        trim(self)
+    def counting(self, keys, compute):
         emptied.append(self.emptied)
+        return lookup(self, keys, compute)
 
     monkeypatch.setattr(functions, "MEMO_BYTES", 2**20)
-    monkeypatch.setattr(functions.BoxMemo, "trim", counting)
+    monkeypatch.setattr(functions.BoxMemo, "lookup", counting)
     small = certify_terminal(design, plant, design.level.rho, linear=linear, max_boxes=4000)
     assert max(emptied) > 0
     assert [getattr(small, k) for k in keys] == [getattr(full, k) for k in keys]
     assert functions.BoxMemo().limit == 2**20
-    memo = functions.BoxMemo(limit=1000)
-    memo[b"a"] = (np.zeros(200),)
-    assert b"a" in memo and memo.nbytes > 1000
-    memo.trim()
-    assert len(memo) == 0 and memo.nbytes == 0 and memo.emptied == 1
+    memo = functions.BoxMemo(limit=3000)  # one entry of 200 floats fits, two do not
+    calls: list[list[int]] = []
+
+    def zeros(missing):
+        calls.append(missing)
+        return [(np.zeros(200),) for _ in missing]
+
+    first = memo.lookup([b"a", b"b"], zeros)
+    assert len(memo) == 2 and memo.nbytes > 3000 and calls == [[0, 1]]
+    memo.lookup([b"a"], zeros)  # over its limit: emptied first, then computed again
+    assert memo.emptied == 1 and len(memo) == 1 and calls[-1] == [0]
+    assert np.array_equal(memo.lookup([b"a"], zeros)[0][0], first[0][0]) and len(calls) == 2
