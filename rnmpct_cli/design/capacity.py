@@ -31,7 +31,7 @@ import numpy as np
 
 from ..errors import DesignError, DesignFailure, SpecError
 from ..model.plant import Plant
-from ..model.spec import PlantSpec, scaled_perturbation_text
+from ..model.spec import PlantSpec, perturbation_text
 from .certified import CertifiedLevel, CertifiedOutcome, LevelScan
 from .pipeline import CERTIFIED_CHECK, AcceptanceCheck, design_all, finished_failure
 from .types import Design
@@ -137,7 +137,7 @@ def scaled_spec(spec: PlantSpec, scale: float) -> PlantSpec:
     """The spec with its perturbation bounds w̄ (and the scenario's constant w) multiplied by
     ``scale``.
 
-    Its ``text`` says so (:func:`~rnmpct_cli.model.spec.scaled_perturbation_text`, which
+    Its ``text`` says so (:func:`~rnmpct_cli.model.spec.perturbation_text`, which
     parses to the same w̄ bit for bit) and ``sha256`` is that text's: an artifact of a
     design of the copy embeds the scaled spec, not the file's. Every other field is the
     spec's own, in-memory changes included.
@@ -155,13 +155,18 @@ def scaled_spec(spec: PlantSpec, scale: float) -> PlantSpec:
     """
     if not (scale >= 0 and math.isfinite(scale)):
         raise ValueError(f"scale must be finite and >= 0, got {scale}")
-    text = scaled_perturbation_text(spec.text, scale, spec.source)
+    w_bar = np.asarray(spec.w_bar, dtype=float) * scale
     scenario = spec.scenario
     if scenario is not None:
         scenario = replace(scenario, w=np.asarray(scenario.w, dtype=float) * scale)
+    note = (
+        f"{spec.source} with every perturbation bound (and the scenario's w) multiplied by "
+        f"{scale!r}, written by rnmpct_cli.design.scaled_spec"
+    )
+    text = perturbation_text(spec.text, w_bar, None if scenario is None else scenario.w, note)
     return replace(
         spec,
-        w_bar=np.asarray(spec.w_bar, dtype=float) * scale,
+        w_bar=w_bar,
         scenario=scenario,
         text=text,
         sha256=hashlib.sha256(text.encode("utf-8")).hexdigest(),

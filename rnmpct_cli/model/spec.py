@@ -1036,38 +1036,38 @@ def text_perturbation_bounds(text: str) -> np.ndarray:
     return np.array([float(item["bound"]) for item in data["perturbations"]], dtype=float)
 
 
-def scaled_perturbation_text(text: str, scale: float, source: str = "spec") -> str:
-    """Spec ``text`` with every perturbation bound, and the scenario's constant w, multiplied
-    by ``scale``: the YAML tree written again (:func:`dump_spec_tree`; the file's comments
-    are not kept) under a comment that names ``source`` and the factor.
+def perturbation_text(
+    text: str, w_bar: np.ndarray, scenario_w: np.ndarray | None, note: str
+) -> str:
+    """Spec ``text`` with the perturbation bounds ``w_bar`` (and, where the text gives the
+    scenario's constant w, ``scenario_w``) written in: the YAML tree written again
+    (:func:`dump_spec_tree`; the file's comments are not kept) under the comment ``note``.
 
-    Each new bound is the float product ``bound * scale``, written exactly (``repr``), so
-    :func:`parse_spec` of the result gives ``w_bar * scale`` bit for bit.
+    The values are written exactly (``repr``), so :func:`parse_spec` of the result gives
+    ``w_bar`` bit for bit (:func:`text_perturbation_bounds` reads them back).
 
     Parameters
     ----------
     text : str
         A valid spec's YAML text.
-    scale : float
-        The factor (finite, >= 0).
-    source : str
-        The spec's name in the comment and in error messages.
+    w_bar : (r,) array
+        The bounds to write (non-negative).
+    scenario_w : (r,) array or None
+        The scenario's w to write (ignored when the text gives none).
+    note : str
+        One line, written as a comment on top.
 
     Returns
     -------
     str
     """
     data = yaml.load(text, Loader=_SpecLoader)
-    for item in data["perturbations"]:
-        item["bound"] = float(item["bound"]) * scale
+    for item, b in zip(data["perturbations"], np.asarray(w_bar, dtype=float), strict=True):
+        item["bound"] = float(b)
     scenario = data.get("scenario")
-    if isinstance(scenario, dict) and "w" in scenario:
-        scenario["w"] = [float(v) * scale for v in np.atleast_1d(scenario["w"])]
-    note = (
-        f"# {source} with every perturbation bound (and the scenario's w) multiplied by "
-        f"{scale!r}, written by rnmpct_cli.design.scaled_spec\n"
-    )
-    return note + dump_spec_tree(data, source)
+    if scenario_w is not None and isinstance(scenario, dict) and "w" in scenario:
+        scenario["w"] = [float(v) for v in np.asarray(scenario_w, dtype=float)]
+    return f"# {note}\n" + dump_spec_tree(data)
 
 
 def _plain(value: Any) -> Any:
