@@ -191,6 +191,7 @@ def _never_then_when(rule):
     return scans, scan
 
 
+@pytest.mark.slow
 def test_after_a_failed_certified_scan_the_capacity_pair_is_tried(cheap_spec, monkeypatch):
     """NOT_CERTIFIED with ``design.invariance_retry: capacity`` (the default): the next try
     takes K and P of ``invariance_gain`` on the refused try (computed once per call) at its
@@ -234,6 +235,7 @@ def test_after_a_failed_certified_scan_the_capacity_pair_is_tried(cheap_spec, mo
     assert scans[2].gain.zeta == spec.design.terminal.zeta[1]
 
 
+@pytest.mark.slow
 def test_design_all_retries_after_a_failed_certified_scan_and_lowers_the_level(
     cheap_spec,
 ) -> None:
@@ -401,6 +403,7 @@ def test_design_all_refuses_a_too_coarse_integrator() -> None:
     assert discretisation_error(fixed).error <= 0.01
 
 
+@pytest.mark.slow
 def test_design_all_chooses_k_for_the_tube_when_the_tube_binds(pendulum) -> None:
     """Try 1 (the LMI's K) ends with empty tubes at a long horizon; try 2 keeps ζ and N_p
     and re-chooses K for the tube; a design that results uses that K, a failure is typed."""
@@ -436,6 +439,7 @@ def _with_mode(spec, mode):
     return replace(spec, design=replace(spec.design, terminal=term))
 
 
+@pytest.mark.slow
 def test_tube_gain_plain_fails_on_the_tube_where_lp_designs(pendulum_h30) -> None:
     """``design.terminal.tube_gain``: plain keeps the LMI's K and its one try ends with empty
     tubes; lp chooses K for the tube on the first try, a K that differs from the LMI's,
@@ -467,6 +471,7 @@ def test_tube_gain_plain_fails_on_the_tube_where_lp_designs(pendulum_h30) -> Non
     assert empty_stages(tb) == [] and np.allclose(tb.R, design.tubes.R)
 
 
+@pytest.mark.slow
 def test_tube_gain_auto_is_the_default_and_lp_applies_to_a_single_step(pendulum_h30) -> None:
     """The default is auto (the four-tank reference is designed with it); ``step_gain``
     without ``tube`` follows the spec: lp re-chooses K, auto and plain keep the LMI's."""
